@@ -1,0 +1,210 @@
+"""The ``pumpsched`` command line.
+
+Every command has ``--help``. Bad input ends the command with one line on stderr,
+``pumpsched: error: …``, exit status 2, and no output file written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import pandas as pd
+from tqdm import tqdm
+
+from simulator.constraints import OperatingLimits
+from simulator.errors import HydraulicError, InputError
+from simulator.hydraulics import HydraulicEngine
+from simulator.network import PlantLayout, resolve_network, write_network
+from simulator.replay import replay_schedule
+from simulator.schedule import parse_start
+
+__all__ = ["main"]
+
+EXIT_INPUT = 2
+EXIT_SIMULATION = 1
+
+
+def _json_safe(value: object) -> object:
+    """NaN and infinities become null, so that the output is valid JSON."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def _output_path(text: str) -> Path:
+    path = Path(text)
+    if path.is_dir():
+        raise InputError(f"--out {path} is a directory; give a file name")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def _write_csv_atomically(frame: pd.DataFrame, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        frame.to_csv(tmp, index=False, float_format="%.7g", date_format="%Y-%m-%dT%H:%M:%S%z")
+        tmp.replace(path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+# --------------------------------------------------------------------------- network
+def _network_export(args: argparse.Namespace) -> None:
+    wn = resolve_network(args.network)
+    out = _output_path(args.out)
+    write_network(wn, out)
+    layout = PlantLayout.from_network(wn, source=str(out))
+    print(
+        f"wrote {out}: {wn.num_nodes} nodes, {wn.num_links} links, tank {layout.tank_name}, "
+        f"pumps {', '.join(layout.pump_names)} (EPANET 2.2, flow units CMH)"
+    )
+
+
+def _network_info(args: argparse.Namespace) -> None:
+    with HydraulicEngine(resolve_network(args.network)) as engine:
+        layout = engine.layout
+        points = [
+            {
+                "pump": pump,
+                "tank_level_m": level,
+                "flow_m3h": flow,
+                "power_kw": power,
+                "specific_energy_wh_m3": 1000.0 * power / flow if flow > 0 else None,
+            }
+            for pump in layout.pump_names
+            for level in args.levels
+            for flow, power in [engine.operating_point(level, pump)]
+        ]
+    if args.json:
+        info = {"layout": {**vars(layout), "actions": layout.actions}, "operating_points": points}
+        print(json.dumps(_json_safe(info), indent=2))
+        return
+    print(
+        f"tank {layout.tank_name}: bottom {layout.tank_elevation_m:g} m, levels "
+        f"{layout.tank_min_level_m:g}–{layout.tank_max_level_m:g} m, "
+        f"{layout.tank_area_m2:,.0f} m²; demand at "
+        + ", ".join(f"{n} ({w:.0%})" for n, w in layout.demand_weights)
+    )
+    print(f"{'pump':<6}{'level m':>9}{'flow m³/h':>11}{'power kW':>10}{'Wh/m³':>8}")
+    for p in points:
+        wh = p["specific_energy_wh_m3"]
+        print(
+            f"{p['pump']:<6}{p['tank_level_m']:>9g}{p['flow_m3h']:>11.0f}{p['power_kw']:>10.1f}"
+            f"{wh if wh is None else format(wh, '.1f'):>8}"
+        )
+
+
+# --------------------------------------------------------------------------- simulate
+def _simulate(args: argparse.Namespace) -> None:
+    start = parse_start(args.start)
+    out = _output_path(args.out)
+    with HydraulicEngine(resolve_network(args.network)) as engine:
+        n_steps = round(args.days * 86_400 / engine.step_seconds) if args.days > 0 else 0
+        with tqdm(
+            total=n_steps, unit="step", unit_scale=True, disable=None, file=sys.stderr
+        ) as bar:
+            replay = replay_schedule(
+                engine,
+                args.schedule,
+                start,
+                args.days,
+                initial_level_m=args.initial_level,
+                demand_path=args.demand,
+                limits=OperatingLimits(),
+                progress=bar.update,
+            )
+    _write_csv_atomically(replay.table, out)
+    summary = replay.summary
+    if args.json:
+        print(json.dumps(_json_safe({"out": str(out), **summary.as_dict()}), indent=2))
+    else:
+        print(f"{summary.line()} | {summary.steps} steps → {out}")
+
+
+# --------------------------------------------------------------------------- parser
+def _levels(text: str) -> list[float]:
+    try:
+        return [float(part) for part in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of levels")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every command (also used to test ``--help``)."""
+    parser = argparse.ArgumentParser(
+        prog="pumpsched",
+        description="Pump scheduling for a water works: simulate, learn, recommend.",
+    )
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    network_help = "EPANET .inp of another network (one tank, its pumps); default: Worms reference"
+
+    net = commands.add_parser("network", help="the water network in use")
+    net_commands = net.add_subparsers(dest="network_command", required=True, metavar="ACTION")
+    export = net_commands.add_parser("export", help="write the network as an EPANET 2.2 file")
+    export.add_argument("--out", required=True, metavar="FILE.inp", help="file to write")
+    export.add_argument("--network", metavar="FILE.inp", help=network_help)
+    export.set_defaults(handler=_network_export)
+    info = net_commands.add_parser(
+        "info", help="tank, pumps and single-pump operating points from EPANET"
+    )
+    info.add_argument("--network", metavar="FILE.inp", help=network_help)
+    info.add_argument(
+        "--levels", type=_levels, default=[3.0, 5.0, 7.0], metavar="M,M,…",
+        help="tank levels (m) of the operating points (default 3,5,7)",
+    )  # fmt: skip
+    info.add_argument("--json", action="store_true", help="print JSON")
+    info.set_defaults(handler=_network_info)
+
+    sim = commands.add_parser(
+        "simulate",
+        help="replay a pump schedule through the step-wise EPANET simulator",
+        description=(
+            "Replay a schedule (CSV timestamp,pump; each row holds until the next) on a "
+            "demand series and write one row per step. Without --demand, the default daily "
+            "curve of 20,000 m³/day is used."
+        ),
+    )
+    sim.add_argument("--schedule", required=True, metavar="FILE.csv", help="timestamp,pump")
+    sim.add_argument("--start", required=True, metavar="ISO", help="e.g. 2026-06-01T00:00")
+    sim.add_argument("--days", required=True, type=float, metavar="N", help="days to simulate")
+    sim.add_argument("--out", required=True, metavar="FILE.csv", help="per-step results")
+    sim.add_argument(
+        "--initial-level", type=float, metavar="M",
+        help="tank level at the start (m above the bottom; default: the network's)",
+    )  # fmt: skip
+    sim.add_argument(
+        "--demand", metavar="FILE", help="demand series, CSV or Parquet: timestamp,demand_m3h"
+    )
+    sim.add_argument("--network", metavar="FILE.inp", help=network_help)
+    sim.add_argument("--json", action="store_true", help="print the summary as JSON")
+    sim.set_defaults(handler=_simulate)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    handler: Callable[[argparse.Namespace], None] = args.handler
+    try:
+        handler(args)
+    except InputError as exc:
+        print(f"pumpsched: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except HydraulicError as exc:
+        print(f"pumpsched: simulation failed: {exc}", file=sys.stderr)
+        return EXIT_SIMULATION
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,201 @@
+"""Schedules and demand series read from files, checked, and laid onto simulation steps.
+
+A schedule is a CSV with the columns ``timestamp,pump``: each row's pump (``NOP``,
+``NP1`` … or the pump names of the network in use, case-insensitive) runs from its
+timestamp until the next row's. A demand series is a CSV or Parquet file with the columns
+``timestamp,demand_m3h`` (m³/h), each value holding likewise until the next row.
+A step takes the row in force at its start.
+
+Every problem raises :class:`~simulator.errors.InputError` naming the file and line.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from simulator.errors import InputError
+
+__all__ = [
+    "demand_for_steps",
+    "parse_start",
+    "read_demand",
+    "read_schedule",
+    "schedule_actions",
+    "step_times",
+]
+
+#: A demand above this multiple of the pumps' combined largest flow is taken for a units
+#: mistake (l/s or m³/day given as m³/h, say) rather than a real demand.
+IMPLAUSIBLE_DEMAND_FACTOR = 10.0
+
+
+def parse_start(text: str) -> pd.Timestamp:
+    """An ISO 8601 timestamp, such as ``2026-06-01T00:00``."""
+    try:
+        start = pd.Timestamp(text)
+    except (ValueError, TypeError):
+        raise InputError(f"start {text!r} is not an ISO 8601 timestamp") from None
+    if pd.isna(start):
+        raise InputError(f"start {text!r} is not an ISO 8601 timestamp")
+    return start
+
+
+def step_times(start: pd.Timestamp, days: float, step_seconds: int) -> pd.DatetimeIndex:
+    """Start times of the steps of ``days`` days from ``start``."""
+    if not (isinstance(days, int | float) and math.isfinite(days) and days > 0):
+        raise InputError(f"--days {days!r}: it must be a positive number of days")
+    n = round(days * 86_400 / step_seconds)
+    if n < 1:
+        raise InputError(f"--days {days!r} is shorter than one {step_seconds} s step")
+    return pd.date_range(start, periods=n, freq=pd.Timedelta(seconds=step_seconds))
+
+
+def _read_table(path: Path, kind: str, columns: Sequence[str]) -> pd.DataFrame:
+    if not path.is_file():
+        raise InputError(f"{kind} {path}: no such file")
+    try:
+        if path.suffix.lower() == ".parquet":
+            frame = pd.read_parquet(path)
+        else:
+            frame = pd.read_csv(path, dtype=str, skipinitialspace=True, keep_default_na=False)
+    except Exception as exc:  # pandas/pyarrow raise many kinds for a broken file
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(f"{kind} {path}: cannot be read ({detail})") from exc
+    frame.columns = [str(c).strip() for c in frame.columns]
+    missing = [c for c in columns if c not in frame.columns]
+    if missing:
+        found = ", ".join(frame.columns) or "nothing"
+        raise InputError(
+            f"{kind} {path}: missing column(s) {', '.join(missing)}; expected a header "
+            f"{','.join(columns)} (found {found})"
+        )
+    if frame.empty:
+        raise InputError(f"{kind} {path} is empty: it needs at least one row under the header")
+    return frame
+
+
+def _line(row: int) -> int:
+    """The file line of data row ``row`` (0-based) under a one-line header."""
+    return row + 2
+
+
+def _timestamps(frame: pd.DataFrame, path: Path, kind: str) -> pd.DatetimeIndex:
+    raw = frame["timestamp"]
+    text = raw.astype(str).str.strip()
+    parsed = pd.to_datetime(text, format="ISO8601", errors="coerce")
+    bad = parsed.isna().to_numpy()
+    if bad.any():
+        row = int(np.argmax(bad))
+        raise InputError(
+            f"{kind} {path} line {_line(row)}: cannot parse timestamp {text.iloc[row]!r} "
+            "(expected ISO 8601, e.g. 2026-06-01T06:30)"
+        )
+    index = pd.DatetimeIndex(parsed)
+    if len(index) > 1:
+        order = np.diff(index.asi8) <= 0
+        if order.any():
+            row = int(np.argmax(order)) + 1
+            raise InputError(
+                f"{kind} {path} line {_line(row)}: timestamp {index[row]} is not after the "
+                f"previous row's {index[row - 1]}; rows must be in increasing time order"
+            )
+    return index
+
+
+def read_schedule(path: str | Path, actions: Sequence[str]) -> pd.DataFrame:
+    """Read a schedule; returns ``timestamp`` and ``action`` (index into ``actions``)."""
+    path = Path(path)
+    frame = _read_table(path, "schedule", ("timestamp", "pump"))
+    timestamps = _timestamps(frame, path, "schedule")
+    lookup = {name.upper(): i for i, name in enumerate(actions)}
+    codes = []
+    for row, value in enumerate(frame["pump"].astype(str).str.strip()):
+        code = lookup.get(value.upper())
+        if code is None:
+            what = f"unknown pump {value!r}" if value else "no pump given"
+            raise InputError(
+                f"schedule {path} line {_line(row)}: {what}; expected one of {', '.join(actions)}"
+            )
+        codes.append(code)
+    return pd.DataFrame({"timestamp": timestamps, "action": np.asarray(codes, dtype=np.int64)})
+
+
+def read_demand(path: str | Path, pump_max_flow_m3h: Sequence[float] = ()) -> pd.DataFrame:
+    """Read a demand series; returns ``timestamp`` and ``demand_m3h`` (m³/h).
+
+    Values must be finite and ≥ 0; values beyond ``IMPLAUSIBLE_DEMAND_FACTOR`` times the
+    pumps' combined largest flow are refused as a likely units mistake.
+    """
+    path = Path(path)
+    frame = _read_table(path, "demand", ("timestamp", "demand_m3h"))
+    timestamps = _timestamps(frame, path, "demand")
+    raw = frame["demand_m3h"]
+    values = pd.to_numeric(raw, errors="coerce").to_numpy(dtype=float)
+    bad = ~np.isfinite(values) | (values < 0)
+    if bad.any():
+        row = int(np.argmax(bad))
+        raise InputError(
+            f"demand {path} line {_line(row)}: demand_m3h {raw.iloc[row]!r} is not a finite "
+            "number >= 0 (m³/h)"
+        )
+    ceiling = IMPLAUSIBLE_DEMAND_FACTOR * sum(pump_max_flow_m3h)
+    if ceiling > 0 and values.max() > ceiling:
+        row = int(np.argmax(values))
+        raise InputError(
+            f"demand {path} line {_line(row)}: {values[row]:g} m³/h is implausible for this "
+            f"network (its pumps deliver at most {sum(pump_max_flow_m3h):.0f} m³/h together); "
+            "is the column in m³/h?"
+        )
+    return pd.DataFrame({"timestamp": timestamps, "demand_m3h": values})
+
+
+def _check_comparable(series: pd.DatetimeIndex, times: pd.DatetimeIndex, what: str) -> None:
+    if (series.tz is None) != (times.tz is None):
+        raise InputError(
+            f"{what} timestamps {'carry' if series.tz is not None else 'lack'} a time zone "
+            f"but the start {'does not' if series.tz is not None else 'does'}; give both or "
+            "neither"
+        )
+
+
+def _rows_in_force(series: pd.DatetimeIndex, times: pd.DatetimeIndex, what: str) -> NDArray[np.intp]:
+    """For each step start, the index of the series row in force (held until the next)."""
+    _check_comparable(series, times, what)
+    if times[0] < series[0]:
+        raise InputError(
+            f"{what} starts at {series[0]}, after the simulation start {times[0]}; add a row "
+            f"at or before {times[0]}"
+        )
+    return np.searchsorted(series.asi8, times.asi8, side="right") - 1
+
+
+def schedule_actions(schedule: pd.DataFrame, times: pd.DatetimeIndex) -> NDArray[np.int64]:
+    """The action index of every step starting at ``times``."""
+    rows = _rows_in_force(pd.DatetimeIndex(schedule["timestamp"]), times, "schedule")
+    result: NDArray[np.int64] = schedule["action"].to_numpy(dtype=np.int64)[rows]
+    return result
+
+
+def demand_for_steps(demand: pd.DataFrame, times: pd.DatetimeIndex) -> NDArray[np.float64]:
+    """The demand (m³/h) of every step starting at ``times``; the series must cover them.
+
+    The last row holds for the series' usual interval (the median gap between rows), so
+    an hourly series ending at 23:00 covers the day; a single row holds for ever.
+    """
+    series = pd.DatetimeIndex(demand["timestamp"])
+    rows = _rows_in_force(series, times, "demand")
+    if len(series) > 1:
+        interval = pd.Timedelta(int(np.median(np.diff(series.asi8))), unit="ns")
+        if series[-1] + interval <= times[-1]:
+            raise InputError(
+                f"demand ends at {series[-1]} (+{interval}), before the last step of the "
+                f"simulation at {times[-1]}; give demand for the whole period"
+            )
+    result: NDArray[np.float64] = demand["demand_m3h"].to_numpy(dtype=float)[rows]
+    return result
