@@ -135,7 +135,9 @@ def _levels(text: str) -> list[float]:
     try:
         return [float(part) for part in text.split(",")]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of levels")
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a comma-separated list of levels"
+        ) from None
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -98,7 +98,7 @@ def summarize(
     tank_area_m2: float,
     limits: OperatingLimits | None = None,
 ) -> RunSummary:
-    """Totals and limit counts of ``trace`` (steps of ``step_seconds``; tank of ``tank_area_m2``)."""
+    """Totals and limit counts of ``trace``: steps of ``step_seconds``, tank of ``tank_area_m2``."""
     if len(trace) == 0:
         raise ValueError("cannot summarise an empty run")
     limits = limits or OperatingLimits()

@@ -64,7 +64,8 @@ def hourly_multipliers(config: DemandCurveConfig = DemandCurveConfig()) -> NDArr
         if multipliers.shape != (24,) or entry["pattern_timestep"] != 3600:
             raise ValueError(f"demand pattern {name!r} is not a 24-hour hourly pattern")
         blended += weight / total_weight * multipliers / multipliers.mean()
-    return blended / blended.mean()
+    result: NDArray[np.float64] = blended / blended.mean()
+    return result
 
 
 def _daily_profile(step_seconds: int, config: DemandCurveConfig) -> NDArray[np.float64]:
@@ -73,7 +74,8 @@ def _daily_profile(step_seconds: int, config: DemandCurveConfig) -> NDArray[np.f
     hourly = hourly_multipliers(config)
     # Each hourly value is placed at the middle of its hour; interpolate periodically.
     profile = np.interp(hours, np.arange(24) + 0.5, hourly, period=24.0)
-    return config.mean_demand_m3h * profile / profile.mean()
+    result: NDArray[np.float64] = config.mean_demand_m3h * profile / profile.mean()
+    return result
 
 
 def default_demand_m3h(

@@ -389,12 +389,19 @@ class HydraulicEngine:
         finally:
             if gc_was_enabled:
                 gc.enable()
+        column = [table[:, i].copy() for i in range(10)]  # in StepResult's order
         return Trace(
-            action_arr.astype(np.int64),
-            *(table[:, i].copy() for i in range(7)),
-            table[:, 7] != 0,
-            table[:, 8] != 0,
-            table[:, 9].astype(np.int64),
+            action=action_arr.astype(np.int64),
+            tank_level_m=column[0],
+            tank_level_end_m=column[1],
+            flow_m3h=column[2],
+            demand_m3h=column[3],
+            power_kw=column[4],
+            energy_kwh=column[5],
+            head_m=column[6],
+            overflow=column[7] != 0,
+            empty=column[8] != 0,
+            warning=column[9].astype(np.int64),
         )
 
     def operating_point(
@@ -461,8 +468,25 @@ class HydraulicEngine:
         and the usual step (one EPANET step of exactly Δt, no warning) is finished inline;
         any other goes to :meth:`_finish_step`.
         """
-        (ph, run_h, next_h, getlink, getnode, setnode, time, tstep_ptr, value, tank,
-         demand_node, demand_nodes, pumps, dt, elevation, full_head, empty_head) = self._hot
+        (
+            ph,
+            run_h,
+            next_h,
+            getlink,
+            getnode,
+            setnode,
+            time,
+            tstep_ptr,
+            value,
+            tank,
+            demand_node,
+            demand_nodes,
+            pumps,
+            dt,
+            elevation,
+            full_head,
+            empty_head,
+        ) = self._hot
         if action != self._action:
             self._switch(action)
         for node, weight in demand_nodes:
@@ -514,8 +538,25 @@ class HydraulicEngine:
         Takes the values of the first EPANET step, runs the further ones up to Δt and
         returns the time means, as :meth:`_advance` does.
         """
-        (ph, run_h, next_h, getlink, getnode, _, time, tstep_ptr, value, tank,
-         demand_node, _, pumps, dt, elevation, full_head, empty_head) = self._hot
+        (
+            ph,
+            run_h,
+            next_h,
+            getlink,
+            getnode,
+            _,
+            time,
+            tstep_ptr,
+            value,
+            tank,
+            demand_node,
+            _,
+            pumps,
+            dt,
+            elevation,
+            full_head,
+            empty_head,
+        ) = self._hot
         pump = pumps[action]
         overflow = start_level + elevation >= full_head
         empty = start_level + elevation <= empty_head
@@ -570,7 +611,7 @@ class HydraulicEngine:
 
 
 @cache
-def _epanet_library() -> Any:
+def _epanet_library() -> Any:  # noqa: ANN401 - a cffi library object has no static type
     """The EPANET 2.2 library that WNTR ships, opened through cffi.
 
     It is the library ``ENepanet`` already loaded, so the project handles it creates are
@@ -584,5 +625,5 @@ def _close_project(en: ENepanet) -> None:
     try:
         en.ENcloseH()
         en.ENclose()
-    except Exception:  # noqa: S110 - best effort at interpreter shutdown
+    except Exception:
         pass

@@ -53,7 +53,7 @@ def step_times(start: pd.Timestamp, days: float, step_seconds: int) -> pd.Dateti
     n = round(days * 86_400 / step_seconds)
     if n < 1:
         raise InputError(f"--days {days!r} is shorter than one {step_seconds} s step")
-    return pd.date_range(start, periods=n, freq=pd.Timedelta(seconds=step_seconds))
+    return pd.date_range(start, periods=n, freq=pd.Timedelta(seconds=step_seconds), unit="ns")
 
 
 def _read_table(path: Path, kind: str, columns: Sequence[str]) -> pd.DataFrame:
@@ -96,7 +96,7 @@ def _timestamps(frame: pd.DataFrame, path: Path, kind: str) -> pd.DatetimeIndex:
             f"{kind} {path} line {_line(row)}: cannot parse timestamp {text.iloc[row]!r} "
             "(expected ISO 8601, e.g. 2026-06-01T06:30)"
         )
-    index = pd.DatetimeIndex(parsed)
+    index = pd.DatetimeIndex(parsed).as_unit("ns")  # one unit for every comparison below
     if len(index) > 1:
         order = np.diff(index.asi8) <= 0
         if order.any():
@@ -164,7 +164,9 @@ def _check_comparable(series: pd.DatetimeIndex, times: pd.DatetimeIndex, what: s
         )
 
 
-def _rows_in_force(series: pd.DatetimeIndex, times: pd.DatetimeIndex, what: str) -> NDArray[np.intp]:
+def _rows_in_force(
+    series: pd.DatetimeIndex, times: pd.DatetimeIndex, what: str
+) -> NDArray[np.intp]:
     """For each step start, the index of the series row in force (held until the next)."""
     _check_comparable(series, times, what)
     if times[0] < series[0]:
@@ -172,7 +174,7 @@ def _rows_in_force(series: pd.DatetimeIndex, times: pd.DatetimeIndex, what: str)
             f"{what} starts at {series[0]}, after the simulation start {times[0]}; add a row "
             f"at or before {times[0]}"
         )
-    return np.searchsorted(series.asi8, times.asi8, side="right") - 1
+    return np.searchsorted(series.as_unit("ns").asi8, times.as_unit("ns").asi8, side="right") - 1
 
 
 def schedule_actions(schedule: pd.DataFrame, times: pd.DatetimeIndex) -> NDArray[np.int64]:
@@ -191,7 +193,7 @@ def demand_for_steps(demand: pd.DataFrame, times: pd.DatetimeIndex) -> NDArray[n
     series = pd.DatetimeIndex(demand["timestamp"])
     rows = _rows_in_force(series, times, "demand")
     if len(series) > 1:
-        interval = pd.Timedelta(int(np.median(np.diff(series.asi8))), unit="ns")
+        interval = pd.Timedelta(int(np.median(np.diff(series.as_unit("ns").asi8))), unit="ns")
         if series[-1] + interval <= times[-1]:
             raise InputError(
                 f"demand ends at {series[-1]} (+{interval}), before the last step of the "

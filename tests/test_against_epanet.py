@@ -74,7 +74,7 @@ def test_stepwise_engine_matches_extended_period_epanet(tmp_path):
         engine.reset(INITIAL_LEVEL)
         trace = engine.run(actions, demand)
 
-    wn, results = extended_period_run(tmp_path, demand)
+    _, results = extended_period_run(tmp_path, demand)
     head = results.node["head"]
     eps_level = (head["T"] - 47.0).to_numpy()
     assert len(eps_level) == STEPS + 1

@@ -23,7 +23,8 @@ def test_a_step_reports_units_and_advances_the_clock(engine):
     assert 51.0 < r.head_m < 52.0
     # worked out by hand: Δh = (Q − demand)·Δt / A
     assert r.tank_level_end_m - r.tank_level_m == pytest.approx(
-        (r.flow_m3h - 800.0) / 60 / AREA, rel=1e-5  # EPANET works in feet internally
+        (r.flow_m3h - 800.0) / 60 / AREA,
+        rel=1e-5,  # EPANET works in feet internally
     )
     assert engine.tank_level_m == r.tank_level_end_m
     assert not (r.overflow or r.empty or r.warning)
@@ -98,13 +99,17 @@ def test_empty_tank_is_flagged_and_the_cut_off_head_is_nan(engine):
 
 @pytest.mark.parametrize("level", [float("nan"), -0.1, 10.01, float("inf")])
 def test_impossible_initial_levels_are_refused(engine, level):
-    with pytest.raises(InputError, match=r"initial tank level .* is impossible: it must lie in \[0, 10\] m"):
+    with pytest.raises(
+        InputError, match=r"initial tank level .* is impossible: it must lie in \[0, 10\] m"
+    ):
         engine.reset(level)
 
 
 def test_bad_actions_and_demands_are_refused(engine):
     engine.reset(5.0)
-    with pytest.raises(InputError, match="unknown pump 'NP7': expected one of NOP, NP1, NP2, NP3, NP4"):
+    with pytest.raises(
+        InputError, match="unknown pump 'NP7': expected one of NOP, NP1, NP2, NP3, NP4"
+    ):
         engine.step("NP7", 800.0)
     with pytest.raises(InputError, match="out of range"):
         engine.step(5, 800.0)
@@ -131,7 +136,8 @@ def test_a_longer_control_step():
         r = e.step("NP3", 700.0)
         assert e.time_s == 300
         assert r.tank_level_end_m - r.tank_level_m == pytest.approx(
-            (r.flow_m3h - 700.0) * 300 / 3600 / AREA, rel=1e-5  # EPANET works in feet internally
+            (r.flow_m3h - 700.0) * 300 / 3600 / AREA,
+            rel=1e-5,  # EPANET works in feet internally
         )
 
 

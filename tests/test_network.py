@@ -76,8 +76,9 @@ def test_operating_points_match_the_reference_table(engine, level_index, level):
         assert flow_m3h == pytest.approx(flows[level_index], rel=0.005), pump
         assert power_kw == pytest.approx(power, rel=0.02), pump
     # NP2 is the most efficient pump, NP1 the only one above the hot-day peak
-    specific = {p: engine.operating_point(level, p)[1] / engine.operating_point(level, p)[0]
-                for p in TABLE}
+    specific = {
+        p: engine.operating_point(level, p)[1] / engine.operating_point(level, p)[0] for p in TABLE
+    }
     assert min(specific, key=specific.get) == "NP2"
 
 
@@ -118,7 +119,9 @@ def test_controls_on_pumps_are_refused(tmp_path):
     condition = wntr.network.controls.ValueCondition(tank, "level", "<", 4.0)
     action = wntr.network.controls.ControlAction(pump, "status", 1)
     wn.add_control("fill", wntr.network.controls.Control(condition, action))
-    with pytest.raises(NetworkError, match=r"1 control\(s\)/rule\(s\) acting on pumps \(control 1\)"):
+    with pytest.raises(
+        NetworkError, match=r"1 control\(s\)/rule\(s\) acting on pumps \(control 1\)"
+    ):
         load_network(_write(wn, tmp_path / "controls.inp"))
 
 
