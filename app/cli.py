@@ -44,11 +44,11 @@ def _output_path(text: str) -> Path:
     path = Path(text)
     if path.is_dir():
         raise InputError(f"--out {path} is a directory; give a file name")
-    path.parent.mkdir(parents=True, exist_ok=True)
     return path
 
 
 def _write_csv_atomically(frame: pd.DataFrame, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
     try:
         frame.to_csv(tmp, index=False, float_format="%.7g", date_format="%Y-%m-%dT%H:%M:%S%z")

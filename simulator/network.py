@@ -240,6 +240,7 @@ def resolve_network(path: str | Path | None) -> WaterNetworkModel:
 def write_network(wn: WaterNetworkModel, path: str | Path) -> None:
     """Write ``wn`` as an EPANET 2.2 file in m³/h units, atomically (temp file + rename)."""
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
     try:
         wntr.network.write_inpfile(wn, str(tmp), units=INP_FLOW_UNITS)

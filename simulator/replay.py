@@ -71,9 +71,7 @@ def replay_schedule(
     else:
         series = read_demand(demand_path, engine.layout.pump_max_flow_m3h)
         demand = demand_for_steps(series, times)
-    if initial_level_m is not None:
-        engine.check_level(initial_level_m)
-    engine.reset(initial_level_m)
+    engine.reset(initial_level_m)  # checks the level before anything runs
     trace = engine.run(actions, demand, progress=progress)
     table = trace.to_frame(times, engine.actions)[list(COLUMNS)]
     summary = summarize(

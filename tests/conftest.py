@@ -3,11 +3,26 @@
 from __future__ import annotations
 
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
+import wntr
 
 from simulator.hydraulics import HydraulicEngine
 from simulator.network import build_network
+
+
+@pytest.fixture
+def tankless_inp(tmp_path: Path) -> Path:
+    """An EPANET file of the reference with its tank removed (pumps feed the city directly)."""
+    wn = build_network()
+    wn.remove_link("TC")
+    wn.remove_link("DT")
+    wn.remove_node("T")
+    wn.add_pipe("DC", "D", "C", length=100, diameter=0.8, roughness=120)
+    path = tmp_path / "notank.inp"
+    wntr.network.write_inpfile(wn, str(path), units="CMH")
+    return path
 
 
 @pytest.fixture(scope="module")

@@ -193,14 +193,8 @@ def test_bad_demand_files(tmp_path, name, demand, message):
     assert not out.exists()
 
 
-def test_a_network_without_tank_is_refused_by_the_cli(tmp_path):
-    wn = build_network()
-    wn.remove_link("TC")
-    wn.remove_link("DT")
-    wn.remove_node("T")
-    wn.add_pipe("DC", "D", "C", length=100, diameter=0.8, roughness=120)
-    inp = tmp_path / "notank.inp"
-    wntr.network.write_inpfile(wn, str(inp), units="CMH")
+def test_a_network_without_tank_is_refused_by_the_cli(tmp_path, tankless_inp):
+    inp = tankless_inp
     out = tmp_path / "x.inp"
     result = run("network", "export", "--network", inp, "--out", out)
     assert result.returncode == 2

@@ -87,14 +87,9 @@ def _write(wn, path):
     return path
 
 
-def test_a_network_without_tank_is_refused(tmp_path):
-    wn = build_network()
-    wn.remove_link("TC")
-    wn.remove_link("DT")
-    wn.remove_node("T")
-    wn.add_pipe("DC", "D", "C", length=100, diameter=0.8, roughness=120)
+def test_a_network_without_tank_is_refused(tankless_inp):
     with pytest.raises(NetworkError, match="has no tank"):
-        load_network(_write(wn, tmp_path / "notank.inp"))
+        load_network(tankless_inp)
 
 
 def test_two_tanks_are_refused(tmp_path):
