@@ -21,7 +21,7 @@ from simulator.errors import HydraulicError, InputError
 from simulator.hydraulics import HydraulicEngine
 from simulator.network import PlantLayout, resolve_network, write_network
 from simulator.replay import replay_schedule
-from simulator.schedule import parse_start
+from simulator.schedule import parse_start, step_times
 
 __all__ = ["main"]
 
@@ -108,10 +108,8 @@ def _simulate(args: argparse.Namespace) -> None:
     start = parse_start(args.start)
     out = _output_path(args.out)
     with HydraulicEngine(resolve_network(args.network)) as engine:
-        n_steps = round(args.days * 86_400 / engine.step_seconds) if args.days > 0 else 0
-        with tqdm(
-            total=n_steps, unit="step", unit_scale=True, disable=None, file=sys.stderr
-        ) as bar:
+        steps = len(step_times(start, args.days, engine.step_seconds))
+        with tqdm(total=steps, unit="step", unit_scale=True, disable=None, file=sys.stderr) as bar:
             replay = replay_schedule(
                 engine,
                 args.schedule,

@@ -468,25 +468,10 @@ class HydraulicEngine:
         and the usual step (one EPANET step of exactly Δt, no warning) is finished inline;
         any other goes to :meth:`_finish_step`.
         """
-        (
-            ph,
-            run_h,
-            next_h,
-            getlink,
-            getnode,
-            setnode,
-            time,
-            tstep_ptr,
-            value,
-            tank,
-            demand_node,
-            demand_nodes,
-            pumps,
-            dt,
-            elevation,
-            full_head,
-            empty_head,
-        ) = self._hot
+        # fmt: off
+        (ph, run_h, next_h, getlink, getnode, setnode, time, tstep_ptr, value, tank,
+         demand_node, demand_nodes, pumps, dt, elevation, full_head, empty_head) = self._hot
+        # fmt: on
         if action != self._action:
             self._switch(action)
         for node, weight in demand_nodes:
@@ -538,25 +523,10 @@ class HydraulicEngine:
         Takes the values of the first EPANET step, runs the further ones up to Δt and
         returns the time means, as :meth:`_advance` does.
         """
-        (
-            ph,
-            run_h,
-            next_h,
-            getlink,
-            getnode,
-            _,
-            time,
-            tstep_ptr,
-            value,
-            tank,
-            demand_node,
-            _,
-            pumps,
-            dt,
-            elevation,
-            full_head,
-            empty_head,
-        ) = self._hot
+        # fmt: off
+        (ph, run_h, next_h, getlink, getnode, _, time, tstep_ptr, value, tank,
+         demand_node, _, pumps, dt, elevation, full_head, empty_head) = self._hot
+        # fmt: on
         pump = pumps[action]
         overflow = start_level + elevation >= full_head
         empty = start_level + elevation <= empty_head

@@ -21,26 +21,10 @@ from simulator.schedule import (
 
 __all__ = ["Replay", "replay_schedule"]
 
-#: Columns of a replay's table, in order (units in the names; see ``StepResult``).
-COLUMNS = (
-    "timestamp",
-    "pump",
-    "tank_level_m",
-    "tank_level_end_m",
-    "demand_m3h",
-    "flow_m3h",
-    "power_kw",
-    "energy_kwh",
-    "head_m",
-    "overflow",
-    "empty",
-    "warning",
-)
-
 
 @dataclass(frozen=True)
 class Replay:
-    """One row per step (``COLUMNS``) and the summary of the run."""
+    """One row per step (``timestamp``, ``pump``, then the ``Trace`` arrays) and the summary."""
 
     table: pd.DataFrame
     summary: RunSummary
@@ -73,7 +57,7 @@ def replay_schedule(
         demand = demand_for_steps(series, times)
     engine.reset(initial_level_m)  # checks the level before anything runs
     trace = engine.run(actions, demand, progress=progress)
-    table = trace.to_frame(times, engine.actions)[list(COLUMNS)]
+    table = trace.to_frame(times, engine.actions)
     summary = summarize(
         trace, engine.actions, config.step_seconds, engine.layout.tank_area_m2, limits
     )
