@@ -23,6 +23,7 @@ Several engines can run side by side: each owns its own EPANET project.
 from __future__ import annotations
 
 import gc
+import itertools
 import math
 import os
 import tempfile
@@ -210,7 +211,6 @@ class HydraulicEngine:
         self._bind()
         self._level_m = math.nan
         self._action = 0
-        self._time_s = 0
         self.reset()
 
     # ------------------------------------------------------------------ set-up
@@ -257,10 +257,14 @@ class HydraulicEngine:
         self._elevation = self.layout.tank_elevation_m
         tol = self.config.full_tolerance_m
         lib = self._lib
+        # The usual case, one demand junction taking all the demand, skips the split loop.
+        weights = self._demand_nodes
+        single_node = weights[0][0] if len(weights) == 1 and weights[0][1] == 1.0 else None
         self._hot = (
             self._ph, lib.EN_runH, lib.EN_nextH, lib.EN_getlinkvalue, lib.EN_getnodevalue,
             lib.EN_setnodevalue, self._time, self._tstep, self._value, self._tank,
-            self._demand_node, self._demand_nodes, self._pumps, self.config.step_seconds,
+            self._demand_node, single_node, self._demand_nodes, self._pumps,
+            self.config.step_seconds,
             self._elevation, self._elevation + self.layout.tank_max_level_m - tol,
             self._elevation + self.layout.tank_min_level_m + tol,
         )  # fmt: skip
@@ -271,7 +275,7 @@ class HydraulicEngine:
             buffer = _FFI.new("char[]", 256)
             self._lib.EN_geterror(code, buffer, 255)
             message = _FFI.string(buffer).decode("latin-1").strip()
-            raise HydraulicError(f"EPANET error {code} at t = {self._time_s} s: {message}")
+            raise HydraulicError(f"EPANET error {code} at t = {self._time[0]} s: {message}")
 
     # ------------------------------------------------------------------ public API
     @property
@@ -282,7 +286,8 @@ class HydraulicEngine:
     @property
     def time_s(self) -> int:
         """Seconds simulated since the last reset."""
-        return self._time_s
+        # The end of EPANET's last step: its start time plus its length.
+        return int(self._time[0] + self._tstep[0])
 
     @property
     def step_seconds(self) -> int:
@@ -328,7 +333,7 @@ class HydraulicEngine:
         for pump in self._pumps[1:]:
             self._check(self._lib.EN_setlinkvalue(self._ph, pump, _EN_STATUS, _CLOSED))
         self._action = 0
-        self._time_s = 0
+        self._time[0] = self._tstep[0] = 0
         self._level_m = en.ENgetnodevalue(tank, _EN_HEAD) - self._elevation
         return self._level_m
 
@@ -385,7 +390,8 @@ class HydraulicEngine:
                 )
                 if progress is not None:
                     progress(stop - start)
-            table = np.array(rows, dtype=np.float64).reshape(n, 10)
+            flat = itertools.chain.from_iterable(rows)
+            table = np.fromiter(flat, dtype=np.float64, count=10 * n).reshape(n, 10)
         finally:
             if gc_was_enabled:
                 gc.enable()
@@ -470,12 +476,16 @@ class HydraulicEngine:
         """
         # fmt: off
         (ph, run_h, next_h, getlink, getnode, setnode, time, tstep_ptr, value, tank,
-         demand_node, demand_nodes, pumps, dt, elevation, full_head, empty_head) = self._hot
+         demand_node, single_node, demand_nodes, pumps, dt, elevation, full_head,
+         empty_head) = self._hot
         # fmt: on
         if action != self._action:
             self._switch(action)
-        for node, weight in demand_nodes:
-            setnode(ph, node, _EN_BASEDEMAND, weight * demand)
+        if single_node is not None:
+            setnode(ph, single_node, _EN_BASEDEMAND, demand)
+        else:
+            for node, weight in demand_nodes:
+                setnode(ph, node, _EN_BASEDEMAND, weight * demand)
         pump = pumps[action]
         start_level = self._level_m
         # --- one EPANET step: solve at t, read, integrate the tank to t + tstep
@@ -497,13 +507,13 @@ class HydraulicEngine:
             return self._finish_step(
                 action, demand, start_level, flow, power, head, tank_head, run_code, next_code
             )
-        self._time_s += dt
         level = self._level_m = tank_head - elevation
-        high = max(start_level, level) + elevation
-        low = min(start_level, level) + elevation
+        start_head = start_level + elevation
         return (
             start_level, level, flow, demand, power, power * dt / 3600.0, head,
-            high >= full_head, low <= empty_head, 0,
+            tank_head >= full_head or start_head >= full_head,
+            tank_head <= empty_head or start_head <= empty_head,
+            0,
         )  # fmt: skip
 
     def _finish_step(
@@ -525,7 +535,7 @@ class HydraulicEngine:
         """
         # fmt: off
         (ph, run_h, next_h, getlink, getnode, _, time, tstep_ptr, value, tank,
-         demand_node, _, pumps, dt, elevation, full_head, empty_head) = self._hot
+         demand_node, _, _, pumps, dt, elevation, full_head, empty_head) = self._hot
         # fmt: on
         pump = pumps[action]
         overflow = start_level + elevation >= full_head
@@ -563,7 +573,6 @@ class HydraulicEngine:
             next_code = next_h(ph, tstep_ptr)
             getnode(ph, tank, _EN_HEAD, value)
             tank_head = value[0]
-        self._time_s += dt
         level = self._level_m = tank_head - elevation
         return (
             start_level,
