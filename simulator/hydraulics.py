@@ -50,8 +50,6 @@ from simulator.network import INP_FLOW_UNITS, NetworkConfig, PlantLayout, build_
 __all__ = ["EngineConfig", "HydraulicEngine", "StepResult", "Trace"]
 
 # EPANET 2.2 toolkit codes.
-_EN_BASEDEMAND = 1
-_EN_PATTERN = 2
 _EN_TANKLEVEL = 8
 _EN_HEAD = 10
 _EN_FLOW = 8
@@ -59,8 +57,11 @@ _EN_STATUS = 11
 _EN_ENERGY = 13
 _EN_DURATION = 0
 _EN_HYDSTEP = 1
+_EN_PATTERNSTEP = 3
+_EN_PATTERNSTART = 4
 _EN_REPORTSTEP = 5
 _EN_REPORTSTART = 6
+_EN_DEMANDMULT = 4  # option code
 _EN_INIT_FLOWS = 10  # ENinitH flag: re-initialise flows, save nothing
 
 _FFI = cffi.FFI()
@@ -75,12 +76,20 @@ _FFI.cdef(
     int EN_geterror(int errcode, char *errmsg, int maxLen);
     int EN_getnumdemands(void *ph, int nodeIndex, int *numDemands);
     int EN_setbasedemand(void *ph, int nodeIndex, int demandIndex, double baseDemand);
+    int EN_setoption(void *ph, int option, double value);
+    int EN_setdemandpattern(void *ph, int nodeIndex, int demandIndex, int patIndex);
+    int EN_addpattern(void *ph, char *id);
+    int EN_getpatternindex(void *ph, char *id, int *index);
+    int EN_setpattern(void *ph, int index, double *values, int len);
+    int EN_setpatternvalue(void *ph, int index, int period, double value);
     """
 )
 _CLOSED = 0.0
 _OPEN = 1.0
 #: EPANET gives a node cut off from every source a head of about −9·10⁸ m.
 _CUT_OFF_HEAD_M = -1e4
+#: The project's own demand pattern (EPANET IDs have at most 31 characters).
+_DEMAND_PATTERN = b"PUMPSCHED_DEMAND"
 
 
 @dataclass(frozen=True)
@@ -206,6 +215,8 @@ class HydraulicEngine:
         self.layout = PlantLayout.from_network(network)
         self.actions = self.layout.actions
         self._action_index = {name: i for i, name in enumerate(self.actions)}
+        # The demand pattern holds one day of steps; ``run`` fills it a day at a time.
+        self._pattern_steps = max(1, 86_400 // self.config.step_seconds)
         self._en = self._open(network)
         self._finalizer = weakref.finalize(self, _close_project, self._en)
         self._bind()
@@ -227,15 +238,27 @@ class HydraulicEngine:
         # Report times also end EPANET steps: align them with the control steps.
         en.ENsettimeparam(_EN_REPORTSTEP, dt)
         en.ENsettimeparam(_EN_REPORTSTART, 0)
+        # The caller's demand series replaces every pattern and extra demand category:
+        # each demand junction's first category gets its weight as base demand and the
+        # project's own pattern, whose multiplier of the current step is the demand (m³/h).
+        en.ENsettimeparam(_EN_PATTERNSTEP, dt)
+        en.ENsettimeparam(_EN_PATTERNSTART, 0)
         lib, ph = _epanet_library(), _FFI.cast("void *", en._project.value)
+        _raise_on_error(lib.EN_setoption(ph, _EN_DEMANDMULT, 1.0))
+        pattern = _FFI.new("int *")
+        _raise_on_error(lib.EN_addpattern(ph, _DEMAND_PATTERN))
+        _raise_on_error(lib.EN_getpatternindex(ph, _DEMAND_PATTERN, pattern))
+        self._pattern = pattern[0]
+        zeros = _FFI.new("double[]", self._pattern_steps)
+        _raise_on_error(lib.EN_setpattern(ph, self._pattern, zeros, self._pattern_steps))
         categories = _FFI.new("int *")
-        for node, _ in self.layout.demand_weights:
+        for node, weight in self.layout.demand_weights:
             index = en.ENgetnodeindex(node)
-            # The caller's demand series replaces every pattern and extra demand category.
-            en.ENsetnodevalue(index, _EN_PATTERN, 0)
-            lib.EN_getnumdemands(ph, index, categories)
+            _raise_on_error(lib.EN_getnumdemands(ph, index, categories))
+            _raise_on_error(lib.EN_setbasedemand(ph, index, 1, weight))
+            _raise_on_error(lib.EN_setdemandpattern(ph, index, 1, self._pattern))
             for category in range(2, categories[0] + 1):
-                lib.EN_setbasedemand(ph, index, category, 0.0)
+                _raise_on_error(lib.EN_setbasedemand(ph, index, category, 0.0))
         en.ENopenH()
         return en
 
@@ -249,21 +272,14 @@ class HydraulicEngine:
         self._value = _FFI.new("double *")
         self._tank = en.ENgetnodeindex(self.layout.tank_name)
         self._demand_node = en.ENgetnodeindex(self.layout.demand_node)
-        self._demand_nodes = tuple(
-            (en.ENgetnodeindex(node), weight) for node, weight in self.layout.demand_weights
-        )
         # Index 0 (NOP) has no link; pumps are 1..n as in ``actions``.
         self._pumps = (None, *(en.ENgetlinkindex(p) for p in self.layout.pump_names))
         self._elevation = self.layout.tank_elevation_m
         tol = self.config.full_tolerance_m
         lib = self._lib
-        # The usual case, one demand junction taking all the demand, skips the split loop.
-        weights = self._demand_nodes
-        single_node = weights[0][0] if len(weights) == 1 and weights[0][1] == 1.0 else None
         self._hot = (
             self._ph, lib.EN_runH, lib.EN_nextH, lib.EN_getlinkvalue, lib.EN_getnodevalue,
-            lib.EN_setnodevalue, self._time, self._tstep, self._value, self._tank,
-            self._demand_node, single_node, self._demand_nodes, self._pumps,
+            self._time, self._tstep, self._value, self._tank, self._demand_node, self._pumps,
             self.config.step_seconds,
             self._elevation, self._elevation + self.layout.tank_max_level_m - tol,
             self._elevation + self.layout.tank_min_level_m + tol,
@@ -271,11 +287,12 @@ class HydraulicEngine:
 
     def _check(self, code: int) -> None:
         """Raise on an EPANET error (≥ 100); warnings (< 100) are reported per step."""
-        if code >= 100:
-            buffer = _FFI.new("char[]", 256)
-            self._lib.EN_geterror(code, buffer, 255)
-            message = _FFI.string(buffer).decode("latin-1").strip()
-            raise HydraulicError(f"EPANET error {code} at t = {self._time[0]} s: {message}")
+        _raise_on_error(code, f" at t = {self._time[0]} s")
+
+    def _set_demand(self, demand_m3h: float) -> None:
+        """The demand (m³/h) of the step that starts now: its slot of the demand pattern."""
+        slot = self.time_s // self.config.step_seconds % self._pattern_steps
+        self._check(self._lib.EN_setpatternvalue(self._ph, self._pattern, slot + 1, demand_m3h))
 
     # ------------------------------------------------------------------ public API
     @property
@@ -342,7 +359,9 @@ class HydraulicEngine:
         demand = float(demand_m3h)
         if not math.isfinite(demand) or demand < 0:
             raise InputError(f"demand {demand_m3h!r} m³/h: it must be a finite number >= 0")
-        return StepResult(*self._advance(self.action_index(action), demand))
+        index = self.action_index(action)
+        self._set_demand(demand)
+        return StepResult(*self._advance(index, demand))
 
     def run(
         self,
@@ -375,7 +394,8 @@ class HydraulicEngine:
                 f"demand at step {k} is {demand_arr[k]!r} m³/h: it must be a finite number >= 0"
             )
         n = len(action_arr)
-        chunk = max(1, 86_400 // self.config.step_seconds)
+        chunk = self._pattern_steps
+        dt = self.config.step_seconds
         rows: list[tuple[float, float, float, float, float, float, float, bool, bool, int]] = []
         advance = self._advance
         # The rows are plain tuples of numbers: the cyclic collector only slows their
@@ -385,6 +405,16 @@ class HydraulicEngine:
         try:
             for start in range(0, n, chunk):
                 stop = min(n, start + chunk)
+                # This chunk's demands into their slots of the pattern, in one call.
+                values = np.zeros(chunk)
+                values[(self.time_s // dt + np.arange(stop - start)) % chunk] = demand_arr[
+                    start:stop
+                ]
+                self._check(
+                    self._lib.EN_setpattern(
+                        self._ph, self._pattern, _FFI.from_buffer("double[]", values), chunk
+                    )
+                )
                 rows.extend(
                     map(advance, action_arr[start:stop].tolist(), demand_arr[start:stop].tolist())
                 )
@@ -424,8 +454,7 @@ class HydraulicEngine:
         try:
             self._switch(index)
             lib, ph, value = self._lib, self._ph, self._value
-            for node, weight in self._demand_nodes:
-                self._check(lib.EN_setnodevalue(ph, node, _EN_BASEDEMAND, weight * demand_m3h))
+            self._set_demand(demand_m3h)
             self._check(lib.EN_runH(ph, self._time))
             pump = self._pumps[index]
             if pump is not None:
@@ -468,24 +497,19 @@ class HydraulicEngine:
     def _advance(
         self, action: int, demand: float
     ) -> tuple[float, float, float, float, float, float, float, bool, bool, int]:
-        """One control step; returns the fields of :class:`StepResult` in order.
+        """One control step with the demand already in its pattern slot; returns the fields
+        of :class:`StepResult` in order (``demand`` only goes into the result).
 
         Hot path, about 4 µs: everything it touches is unpacked from one prepared tuple,
         and the usual step (one EPANET step of exactly Δt, no warning) is finished inline;
         any other goes to :meth:`_finish_step`.
         """
         # fmt: off
-        (ph, run_h, next_h, getlink, getnode, setnode, time, tstep_ptr, value, tank,
-         demand_node, single_node, demand_nodes, pumps, dt, elevation, full_head,
-         empty_head) = self._hot
+        (ph, run_h, next_h, getlink, getnode, time, tstep_ptr, value, tank, demand_node,
+         pumps, dt, elevation, full_head, empty_head) = self._hot
         # fmt: on
         if action != self._action:
             self._switch(action)
-        if single_node is not None:
-            setnode(ph, single_node, _EN_BASEDEMAND, demand)
-        else:
-            for node, weight in demand_nodes:
-                setnode(ph, node, _EN_BASEDEMAND, weight * demand)
         pump = pumps[action]
         start_level = self._level_m
         # --- one EPANET step: solve at t, read, integrate the tank to t + tstep
@@ -534,8 +558,8 @@ class HydraulicEngine:
         returns the time means, as :meth:`_advance` does.
         """
         # fmt: off
-        (ph, run_h, next_h, getlink, getnode, _, time, tstep_ptr, value, tank,
-         demand_node, _, _, pumps, dt, elevation, full_head, empty_head) = self._hot
+        (ph, run_h, next_h, getlink, getnode, time, tstep_ptr, value, tank, demand_node,
+         pumps, dt, elevation, full_head, empty_head) = self._hot
         # fmt: on
         pump = pumps[action]
         overflow = start_level + elevation >= full_head
@@ -587,6 +611,15 @@ class HydraulicEngine:
             empty,
             warning,
         )
+
+
+def _raise_on_error(code: int, where: str = "") -> None:
+    """:class:`HydraulicError` for an EPANET error code (≥ 100); warnings pass."""
+    if code >= 100:
+        buffer = _FFI.new("char[]", 256)
+        _epanet_library().EN_geterror(code, buffer, 255)
+        message = _FFI.string(buffer).decode("latin-1").strip()
+        raise HydraulicError(f"EPANET error {code}{where}: {message}")
 
 
 @cache

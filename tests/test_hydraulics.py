@@ -158,3 +158,42 @@ def test_levels_stay_physical_and_water_is_conserved(engine, level, blocks, dema
     dh = (trace.tank_level_end_m - trace.tank_level_m)[normal]
     # to a litre a step: EPANET lets ~0.6 l/h seep through closed links
     assert dh * AREA == pytest.approx(((trace.flow_m3h - trace.demand_m3h) / 60)[normal], abs=1e-3)
+
+
+def test_extra_demand_categories_and_patterns_of_the_file_are_replaced():
+    """A junction with two demand categories, one on a pattern, and a demand multiplier in
+    the file: the engine draws exactly the demand it is given, nothing more."""
+    from simulator.network import build_network
+
+    wn = build_network()
+    wn.add_pattern("peaky", [3.0, 0.5, 2.0])
+    city = wn.get_node("C")
+    base = city.demand_timeseries_list[0].base_value
+    city.demand_timeseries_list[0].base_value = 0.6 * base
+    city.add_demand(0.4 * base, "peaky")
+    wn.options.hydraulic.demand_multiplier = 1.7
+    with HydraulicEngine(wn) as engine:
+        engine.reset(5.0)
+        demand = np.full(240, 900.0)
+        trace = engine.run(np.zeros(240, dtype=np.int64), demand)
+    drawn = (trace.tank_level_m[0] - trace.tank_level_end_m[-1]) * AREA
+    assert drawn == pytest.approx(900.0 * 240 / 60, rel=1e-4)
+
+
+def test_step_and_run_give_the_same_trace_when_mixed(engine):
+    actions = np.repeat([2, 0, 3, 1], 200)
+    demand = 700.0 + 200.0 * np.cos(np.arange(800) / 90.0)
+    engine.reset(5.0)
+    whole = engine.run(actions, demand).tank_level_end_m
+    engine.reset(5.0)
+    parts = [engine.run(actions[:333], demand[:333]).tank_level_end_m]
+    parts.append(
+        np.array(
+            [
+                engine.step(int(a), q).tank_level_end_m
+                for a, q in zip(actions[333:350], demand[333:350], strict=True)
+            ]
+        )
+    )
+    parts.append(engine.run(actions[350:], demand[350:]).tank_level_end_m)
+    assert np.concatenate(parts) == pytest.approx(whole, abs=1e-9)
