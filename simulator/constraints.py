@@ -7,13 +7,22 @@ tank's maximum level (10 m) as the physical limit whose reaching is an overflow.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
 
 from simulator.hydraulics import Trace
 
-__all__ = ["OperatingLimits", "RunSummary", "summarize"]
+__all__ = [
+    "OperatingLimits",
+    "RunSummary",
+    "daily_constraints",
+    "pumps_on_from_actions",
+    "summarize",
+]
 
 
 @dataclass(frozen=True)
@@ -26,10 +35,127 @@ class OperatingLimits:
         Below this level supply is at risk (3 m: head 50 m).
     quality_level_m
         The level must fall below this once per operating day (5 m: head 52 m).
+    overflow_margin_m
+        A *logged* level within this distance of the tank's maximum counts as an
+        overflow (sensor noise); simulated runs use the engine's own overflow flags.
     """
 
     safety_level_m: float = 3.0
     quality_level_m: float = 5.0
+    overflow_margin_m: float = 0.02
+
+
+def pumps_on_from_actions(actions: NDArray[np.integer], n_pumps: int) -> NDArray[np.bool_]:
+    """``(steps, n_pumps)`` on/off matrix of action indices (0 = NOP, i = pump i)."""
+    index = np.asarray(actions, dtype=np.int64)
+    if index.size and (index.min() < 0 or index.max() > n_pumps):
+        raise ValueError(f"actions must be indices 0..{n_pumps}")
+    on: NDArray[np.bool_] = index[:, None] == np.arange(1, n_pumps + 1)[None, :]
+    return on
+
+
+def daily_constraints(
+    timestamps: pd.DatetimeIndex | pd.Series,
+    level_m: NDArray[np.floating],
+    pumps_on: NDArray[np.bool_],
+    pump_names: Sequence[str],
+    max_level_m: float,
+    step_seconds: int,
+    limits: OperatingLimits | None = None,
+    level_end_m: NDArray[np.floating] | None = None,
+    overflow: NDArray[np.bool_] | None = None,
+    previous_on: NDArray[np.bool_] | None = None,
+) -> pd.DataFrame:
+    """The constraint figures of every operating day, the one check used everywhere.
+
+    Parameters
+    ----------
+    timestamps
+        Step starts (naive, plant time); a day is a calendar day.
+    level_m
+        Tank level at each step start (m); with ``level_end_m`` (the level at each step
+        end, as a simulation gives it) the lower of the two counts for the safety check.
+    pumps_on
+        ``(steps, pumps)`` booleans: which pumps run during each step.
+    pump_names
+        Names of the pump columns, for the ``starts_<name>`` columns.
+    max_level_m
+        The tank's maximum level (m).
+    step_seconds
+        Δt (s), to turn steps into minutes.
+    limits
+        The limits; default :class:`OperatingLimits`.
+    overflow
+        Per-step overflow flags (a simulation's); without them a level within
+        ``limits.overflow_margin_m`` of ``max_level_m`` counts.
+    previous_on
+        Pumps running before the first step (default: none), for the starts.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per day (index ``date``): ``steps``, ``minutes_below_safety``,
+        ``minutes_overflow``, ``quality_met`` (the level went below
+        ``limits.quality_level_m``), ``min_level_m``, ``max_level_m``, ``switches``
+        (changes of the running pumps, one at the first step of a day counts for that
+        day), ``simultaneous_pump_minutes`` (two or more pumps at once; must be 0),
+        ``starts_<pump>`` for each pump, ``pump_starts`` (their sum) and ``violating``
+        (any minute below safety, overflowing or with two pumps).
+    """
+    limits = limits or OperatingLimits()
+    times = pd.DatetimeIndex(timestamps)
+    level = np.asarray(level_m, dtype=float)
+    on = np.asarray(pumps_on, dtype=bool)
+    n = len(times)
+    if level.shape != (n,) or on.shape != (n, len(pump_names)):
+        raise ValueError(
+            f"{n} timestamps, {level.shape} levels and {on.shape} pump states do not match "
+            f"({len(pump_names)} pumps)"
+        )
+    if n == 0:
+        raise ValueError("no steps to check")
+    low = level if level_end_m is None else np.minimum(level, np.asarray(level_end_m, float))
+    high = level if level_end_m is None else np.maximum(level, np.asarray(level_end_m, float))
+    if overflow is None:
+        overflow = high >= max_level_m - limits.overflow_margin_m
+    before = np.zeros(len(pump_names), bool) if previous_on is None else np.asarray(previous_on)
+    shifted = np.vstack((before[None, :], on[:-1]))
+    starts = on & ~shifted
+    minutes = step_seconds / 60.0
+    frame = pd.DataFrame(
+        {
+            "steps": 1,
+            "minutes_below_safety": (low < limits.safety_level_m) * minutes,
+            "minutes_overflow": np.asarray(overflow, bool) * minutes,
+            "quality_met": low < limits.quality_level_m,
+            "min_level_m": low,
+            "max_level_m": high,
+            "switches": (on != shifted).any(axis=1),
+            "simultaneous_pump_minutes": (on.sum(axis=1) > 1) * minutes,
+            **{f"starts_{name}": starts[:, i] for i, name in enumerate(pump_names)},
+        },
+        index=pd.Index(times.normalize(), name="date"),
+    )
+    days = frame.groupby(level="date").agg(
+        {
+            "steps": "sum",
+            "minutes_below_safety": "sum",
+            "minutes_overflow": "sum",
+            "quality_met": "any",
+            "min_level_m": "min",
+            "max_level_m": "max",
+            "switches": "sum",
+            "simultaneous_pump_minutes": "sum",
+            **{f"starts_{name}": "sum" for name in pump_names},
+        }
+    )
+    days["pump_starts"] = days[[f"starts_{name}" for name in pump_names]].sum(axis=1)
+    days["violating"] = (
+        (days["minutes_below_safety"] > 0)
+        | (days["minutes_overflow"] > 0)
+        | (days["simultaneous_pump_minutes"] > 0)
+    )
+    return days
 
 
 @dataclass(frozen=True)
@@ -104,18 +230,24 @@ def summarize(
     limits = limits or OperatingLimits()
     hours_per_step = step_seconds / 3600.0
     minutes_per_step = step_seconds / 60.0
+    # The day grouping does not matter for totals: any calendar will do.
+    clock = pd.date_range("2000-01-01", periods=len(trace), freq=pd.Timedelta(seconds=step_seconds))
+    pumps = list(actions[1:])
+    days = daily_constraints(
+        clock,
+        trace.tank_level_m,
+        pumps_on_from_actions(trace.action, len(pumps)),
+        pumps,
+        max_level_m=np.inf,
+        step_seconds=step_seconds,
+        limits=limits,
+        level_end_m=trace.tank_level_end_m,
+        overflow=trace.overflow,
+    )
     pumped = float(trace.flow_m3h.sum() * hours_per_step)
     stored = float((trace.tank_level_end_m[-1] - trace.tank_level_m[0]) * tank_area_m2)
     delivered = pumped - stored
     energy = float(trace.energy_kwh.sum())
-    low = np.minimum(trace.tank_level_m, trace.tank_level_end_m)
-    changes = np.flatnonzero(np.diff(trace.action)) + 1
-    started = np.concatenate(([0], changes)) if trace.action[0] else changes
-    starts = {
-        name: int(np.count_nonzero(trace.action[started] == i))
-        for i, name in enumerate(actions)
-        if i
-    }
     levels = np.concatenate((trace.tank_level_m, trace.tank_level_end_m[-1:]))
     return RunSummary(
         steps=len(trace),
@@ -130,10 +262,9 @@ def summarize(
         end_level_m=float(trace.tank_level_end_m[-1]),
         min_level_m=float(levels.min()),
         max_level_m=float(levels.max()),
-        minutes_below_safety=float(np.count_nonzero(low < limits.safety_level_m))
-        * minutes_per_step,
-        minutes_overflow=float(np.count_nonzero(trace.overflow)) * minutes_per_step,
+        minutes_below_safety=float(days["minutes_below_safety"].sum()),
+        minutes_overflow=float(days["minutes_overflow"].sum()),
         minutes_empty=float(np.count_nonzero(trace.empty)) * minutes_per_step,
-        switches=len(changes),
-        pump_starts=starts,
+        switches=int(np.count_nonzero(np.diff(trace.action))),
+        pump_starts={name: int(days[f"starts_{name}"].sum()) for name in pumps},
     )
