@@ -16,8 +16,10 @@ from pathlib import Path
 import pandas as pd
 from tqdm import tqdm
 
-from simulator.constraints import OperatingLimits
+from simulator.constraints import OperatingLimits, daily_constraints
+from simulator.dataset import Dataset, read_dataset
 from simulator.errors import HydraulicError, InputError
+from simulator.generate import GenerateConfig, generate_dataset
 from simulator.hydraulics import HydraulicEngine
 from simulator.network import PlantLayout, resolve_network, write_network
 from simulator.replay import replay_schedule
@@ -128,6 +130,96 @@ def _simulate(args: argparse.Namespace) -> None:
         print(f"{summary.line()} | {summary.steps} steps → {out}")
 
 
+# --------------------------------------------------------------------------- data
+def _dataset_figures(dataset: Dataset) -> dict[str, object]:
+    """Rows, span, action shares and the per-day constraint counts of a data set."""
+    frame = dataset.frame
+    layout = PlantLayout.from_network(resolve_network(None))
+    pumps = list(layout.pump_names)
+    on = frame["pump"].to_numpy()[:, None] == pd.Index(pumps).to_numpy()[None, :]
+    days = daily_constraints(
+        frame["timestamp"], frame["tank_level_m"].to_numpy(), on, pumps,
+        layout.tank_max_level_m, int(dataset.manifest.get("step_seconds", 60)),
+    )  # fmt: skip
+    shares = frame["pump"].value_counts(normalize=True)
+    return {
+        "path": str(dataset.path),
+        "source": dataset.manifest.get("source"),
+        "rows": len(frame),
+        "rows_per_split": dataset.manifest.get("rows_per_split"),
+        "first_timestamp": dataset.manifest.get("first_timestamp"),
+        "last_timestamp": dataset.manifest.get("last_timestamp"),
+        "action_shares_pct": {a: round(100 * float(shares.get(a, 0.0)), 2) for a in layout.actions},
+        "days": len(days),
+        "mean_daily_volume_m3": round(float(frame["demand_m3h"].mean() * 24), 1),
+        "violating_days": int(days["violating"].sum()),
+        "minutes_below_safety": float(days["minutes_below_safety"].sum()),
+        "minutes_overflow": float(days["minutes_overflow"].sum()),
+        "quality_missed_days": int((~days["quality_met"]).sum()),
+        "pump_starts_per_day": {p: round(float(days[f"starts_{p}"].mean()), 2) for p in pumps},
+        "switches_per_day": round(float(days["switches"].mean()), 2),
+        "sha256": dataset.sha256,
+    }
+
+
+def _print_figures(figures: dict[str, object], as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(_json_safe(figures), indent=2))
+        return
+    per_split = figures["rows_per_split"]
+    splits = (
+        " · ".join(f"{k} {v:,}" for k, v in per_split.items())
+        if isinstance(per_split, dict)
+        else ""
+    )
+    shares = figures["action_shares_pct"]
+    assert isinstance(shares, dict)
+    print(
+        f"{figures['path']}: {figures['rows']:,} rows ({splits}), "
+        f"{figures['first_timestamp']} → {figures['last_timestamp']}"
+    )
+    print("action shares: " + " · ".join(f"{a} {v:.2f} %" for a, v in shares.items()))
+    print(
+        f"{figures['days']} days, {figures['mean_daily_volume_m3']:,.0f} m³/day on average; "
+        f"{figures['violating_days']} violating days ({figures['minutes_below_safety']:g} min "
+        f"below 3 m, {figures['minutes_overflow']:g} min overflowing), quality missed on "
+        f"{figures['quality_missed_days']} days; {figures['switches_per_day']} switches/day"
+    )
+
+
+def _data_generate(args: argparse.Namespace) -> None:
+    config = GenerateConfig(
+        years=args.years, seed=args.seed, start=args.start, days=args.days,
+        initial_level_m=args.initial_level,
+    )  # fmt: skip
+    days = config.n_days()
+    with tqdm(total=days, unit="day", disable=None, file=sys.stderr) as bar:
+        dataset = generate_dataset(args.out, config, overwrite=args.overwrite, progress=bar.update)
+    figures = _dataset_figures(dataset)
+    figures["generation_seconds"] = dataset.manifest.get("generation_seconds")
+    _print_figures(figures, args.json)
+    if not args.json:
+        print(f"generated in {figures['generation_seconds']} s (seed {args.seed})")
+
+
+def _data_import(args: argparse.Namespace) -> None:
+    from simulator.scada import ImportConfig, import_scada
+
+    report = import_scada(
+        args.file, args.out, repair=args.repair, overwrite=args.overwrite,
+        config=ImportConfig(max_gap_minutes=args.max_gap),
+    )  # fmt: skip
+    if args.json:
+        print(json.dumps(_json_safe(report.as_dict()), indent=2))
+        return
+    for line in report.lines():
+        print(line)
+
+
+def _data_info(args: argparse.Namespace) -> None:
+    _print_figures(_dataset_figures(read_dataset(args.directory)), args.json)
+
+
 # --------------------------------------------------------------------------- parser
 def _levels(text: str) -> list[float]:
     try:
@@ -188,6 +280,63 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--network", metavar="FILE.inp", help=network_help)
     sim.add_argument("--json", action="store_true", help="print the summary as JSON")
     sim.set_defaults(handler=_simulate)
+
+    data = commands.add_parser("data", help="operation data sets: generate, import, inspect")
+    data_commands = data.add_subparsers(dest="data_command", required=True, metavar="ACTION")
+    gen = data_commands.add_parser(
+        "generate",
+        help="generate operation data: demand + operator emulation through the simulator",
+        description=(
+            "Generate a data set: seeded 1-minute demand, the rule-based operator emulation "
+            "deciding each minute from the logged level, the step-wise EPANET simulator, "
+            "sensor noise; written as Parquet + manifest. Year 1 is train, 2 eval, 3 test."
+        ),
+    )
+    gen.add_argument("--years", type=int, default=3, metavar="N", help="years (default 3)")
+    gen.add_argument("--days", type=int, metavar="N", help="days instead of whole years")
+    gen.add_argument("--seed", type=int, default=0, metavar="S", help="seed (default 0)")
+    gen.add_argument(
+        "--start", default=GenerateConfig.start, metavar="DATE",
+        help=f"first day (default {GenerateConfig.start})",
+    )  # fmt: skip
+    gen.add_argument(
+        "--initial-level", type=float, default=GenerateConfig.initial_level_m, metavar="M",
+        help=f"tank level at the start (m, default {GenerateConfig.initial_level_m:g})",
+    )  # fmt: skip
+    gen.add_argument("--out", required=True, metavar="DIR", help="data-set directory")
+    gen.add_argument("--overwrite", action="store_true", help="replace a data set in DIR")
+    gen.add_argument("--json", action="store_true", help="print the figures as JSON")
+    gen.set_defaults(handler=_data_generate)
+
+    imp = data_commands.add_parser(
+        "import",
+        help="import SCADA logs (CSV/Parquet) into a data set",
+        description=(
+            "Read real SCADA logs (see the README for the columns), resample to 1 minute, "
+            "validate and write the data-set layout. Any bad row fails the import and "
+            "writes nothing, unless --repair drops or interpolates them."
+        ),
+    )
+    imp.add_argument("file", metavar="FILE", help="the log, .csv or .parquet")
+    imp.add_argument("--out", required=True, metavar="DIR", help="data-set directory")
+    imp.add_argument(
+        "--repair", action="store_true",
+        help="drop bad rows and interpolate gaps instead of failing (and say how many)",
+    )  # fmt: skip
+    imp.add_argument(
+        "--max-gap", type=float, default=15.0, metavar="MIN",
+        help="a hole longer than this (minutes) between rows is a gap (default 15)",
+    )  # fmt: skip
+    imp.add_argument("--overwrite", action="store_true", help="replace a data set in DIR")
+    imp.add_argument("--json", action="store_true", help="print the report as JSON")
+    imp.set_defaults(handler=_data_import)
+
+    show = data_commands.add_parser(
+        "info", help="rows, action shares and constraint counts of a data set"
+    )
+    show.add_argument("directory", metavar="DIR", help="data-set directory")
+    show.add_argument("--json", action="store_true", help="print JSON")
+    show.set_defaults(handler=_data_info)
     return parser
 
 

@@ -150,14 +150,14 @@ def validate_frame(
         finite = np.isfinite(values)
         if not finite.all():
             k = int(np.argmin(finite))
-            raise InputError(f"data set column {column} is {values[k]!r} at row {k}")
-        low = 0.0
+            raise InputError(f"data set column {column} is {float(values[k])} at row {k}")
         high = max_level_m if column == "tank_level_m" else np.inf
-        outside = (values < low) | (values > high)
+        outside = (values < 0.0) | (values > high)
         if outside.any():
             k = int(np.argmax(outside))
+            allowed = f"outside [0, {high:g}]" if np.isfinite(high) else "it must be >= 0"
             raise InputError(
-                f"data set column {column} is {values[k]!r} at row {k}: outside [{low:g}, {high:g}]"
+                f"data set column {column} is {float(values[k]):g} at row {k}: {allowed}"
             )
     unknown = ~frame["pump"].isin(actions)
     if unknown.any():
@@ -221,6 +221,7 @@ def write_dataset(
     target.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{target.name}-", dir=target.parent))
     try:
+        frame = frame.assign(timestamp=pd.DatetimeIndex(frame["timestamp"]).as_unit("ns"))
         table = frame.copy()
         table["pump"] = table["pump"].astype("category")
         table["split"] = table["split"].astype("category")

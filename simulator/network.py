@@ -20,7 +20,7 @@ from pathlib import Path
 import wntr
 from wntr.network import WaterNetworkModel
 
-from simulator.demand import DemandCurveConfig, hourly_multipliers
+from simulator.demand import DemandConfig, hourly_multipliers
 from simulator.errors import NetworkError
 
 __all__ = [
@@ -127,7 +127,7 @@ def _reference_junctions() -> tuple[JunctionConfig, ...]:
     return (
         JunctionConfig("S", 0.0),
         JunctionConfig("D", 0.0),
-        JunctionConfig("C", 5.0, DemandCurveConfig().mean_demand_m3h),
+        JunctionConfig("C", 5.0, DemandConfig().mean_demand_m3h),
     )
 
 
@@ -154,7 +154,7 @@ class NetworkConfig:
     tank: TankConfig = field(default_factory=TankConfig)
     pipes: tuple[PipeConfig, ...] = field(default_factory=_reference_pipes)
     pumps: tuple[PumpConfig, ...] = field(default_factory=_reference_pumps)
-    demand: DemandCurveConfig = field(default_factory=DemandCurveConfig)
+    demand: DemandConfig = field(default_factory=DemandConfig)
 
 
 def build_network(config: NetworkConfig | None = None) -> WaterNetworkModel:

@@ -1,4 +1,5 @@
-"""Shared fixtures: one reference engine per test module, and a scratch directory."""
+"""Shared fixtures: one reference engine per test module, a tankless network, and a small
+generated data set made once per session."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ from pathlib import Path
 import pytest
 import wntr
 
+from simulator.dataset import Dataset
+from simulator.generate import GenerateConfig, generate_dataset
 from simulator.hydraulics import HydraulicEngine
 from simulator.network import build_network
 
@@ -29,3 +32,10 @@ def tankless_inp(tmp_path: Path) -> Path:
 def engine() -> Iterator[HydraulicEngine]:
     with HydraulicEngine(build_network()) as e:
         yield e
+
+
+@pytest.fixture(scope="session")
+def generated(tmp_path_factory: pytest.TempPathFactory) -> Dataset:
+    """Four weeks of generated operation (spring 2019, seed 0), made once per session."""
+    config = GenerateConfig(start="2019-04-01", days=28, seed=0)
+    return generate_dataset(tmp_path_factory.mktemp("data") / "spring", config)
