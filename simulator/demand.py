@@ -68,10 +68,11 @@ class DemandConfig:
     seasonal_amplitude
         Relative amplitude of the yearly cosine of the daily volume; its maximum is on
         ``seasonal_peak_day`` (day of year, 196 = mid-July).
-    heat_persistence, heat_threshold, heat_gain
+    heat_persistence, heat_threshold, heat_cap, heat_gain
         The heat index of a day is an AR(1) process of unit variance with this lag-1
-        correlation; the excess demand of a hot day is ``heat_gain`` × (index −
-        threshold)⁺, weighted by cos² of the distance to the seasonal peak (summer only).
+        correlation; the excess demand of a hot day is ``heat_gain`` × (min(index, cap) −
+        threshold)⁺, weighted by cos² of the distance to the seasonal peak (summer only):
+        the cap keeps the hottest days near 1.5 × the mean volume whatever the seed.
     day_noise_std
         Relative standard deviation of the day-to-day volume noise.
     step_noise_persistence, step_noise_std
@@ -95,7 +96,8 @@ class DemandConfig:
     seasonal_peak_day: int = 196
     heat_persistence: float = 0.8
     heat_threshold: float = 0.8
-    heat_gain: float = 0.22
+    heat_cap: float = 2.2
+    heat_gain: float = 0.29
     day_noise_std: float = 0.03
     step_noise_persistence: float = 0.98
     step_noise_std: float = 0.04
@@ -238,13 +240,17 @@ def generate_demand(
     )
     summer = np.clip(np.cos(phase), 0.0, None) ** 2
     heat_index = _ar1(rng, days, config.heat_persistence, 1.0)
-    heat = config.heat_gain * np.clip(heat_index - config.heat_threshold, 0.0, None) * summer
+    c, m = config.heat_threshold, config.heat_cap
+    heat = config.heat_gain * np.clip(heat_index - c, 0.0, m - c) * summer
     noise = 1.0 + config.day_noise_std * rng.standard_normal(days)
     # Expected values, so that the mean day delivers daily_volume_m3 whatever the seed:
-    # a working week with its weekend, E[(Z − c)⁺] = φ(c) − c(1 − Φ(c)) for the heat and
-    # E[cos²⁺] = 1/4 over a year; the seasonal cosine averages out.
-    c = config.heat_threshold
-    mean_heat = config.heat_gain * (norm.pdf(c) - c * norm.sf(c)) * 0.25
+    # a working week with its weekend, E[min((Z − c)⁺, m − c)] = E[(Z − c)⁺] − E[(Z − m)⁺]
+    # with E[(Z − x)⁺] = φ(x) − x(1 − Φ(x)) for the heat, and E[cos²⁺] = 1/4 over a year;
+    # the seasonal cosine averages out.
+    def excess(x: float) -> float:  # E[(Z − x)⁺] of a standard normal Z
+        return float(norm.pdf(x) - x * norm.sf(x))
+
+    mean_heat = config.heat_gain * (excess(c) - excess(m)) * 0.25
     mean_week = (5.0 + config.saturday_factor + config.sunday_factor) / 7.0
 
     # --- the diurnal shapes of the two day types and of garden watering

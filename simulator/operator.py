@@ -68,6 +68,9 @@ class OperatorConfig:
         A top-up block stops early at this level.
     alarm_level_m
         A pump starts at once when the level falls to this (whatever the plan).
+    boost_level_m
+        If the level still falls to this with a pump running, the large pump takes over
+        at once (hot days, when the main pump cannot keep up).
     stop_level_m
         Every pump stops at once at this level.
     evening_level_m
@@ -103,9 +106,10 @@ class OperatorConfig:
     evening_start_h: tuple[float, float] = (21.0, 22.5)
     evening_low_level_m: float = 4.0
     topup_high_level_m: float = 8.5
-    alarm_level_m: float = 3.6
+    alarm_level_m: float = 3.8
+    boost_level_m: float = 3.3
     stop_level_m: float = 9.6
-    evening_level_m: tuple[float, float] = (4.8, 5.8)
+    evening_level_m: tuple[float, float] = (5.3, 6.3)
     topup_weights: dict[str, float] = field(
         default_factory=lambda: {"NP1": 2.4, "NP3": 1.15, "NP4": 1.0}
     )
@@ -168,6 +172,7 @@ class OperatorEmulation:
         if missing:
             raise InputError(f"operator top-up weight or flow missing for {', '.join(missing)}")
         self._flow = {self._index[p]: float(pump_flow_m3h[p]) for p in topup}
+        self._large = self._index[c.large_pump]
         self._area = float(tank_area_m2)
         self._step_minutes = step_seconds / 60.0
         shape = np.asarray(daily_shape, dtype=float)
@@ -237,6 +242,8 @@ class OperatorEmulation:
             return self._switch(0, minute, now=True)
         if level_m <= c.alarm_level_m and not self.action:
             return self._switch(self._rescue_pump(), minute, now=True)
+        if level_m <= c.boost_level_m and self.action != self._large:
+            return self._switch(self._large, minute, now=True)  # still falling: the largest
         return self._switch(self._planned(level_m, minute), minute)
 
     def _planned(self, level: float, minute: float) -> int:
