@@ -65,9 +65,7 @@ def main() -> None:
             name: shares(pumps[frame["split"].to_numpy() == name])
             for name in ("train", "eval", "test")
         }
-        worst = max(
-            abs(s[a] - PAPER_SHARES[a]) for s in (overall, *per_split.values()) for a in s
-        )
+        worst = max(abs(s[a] - PAPER_SHARES[a]) for s in (overall, *per_split.values()) for a in s)
         names = ["NP1", "NP2", "NP3", "NP4"]
         on = pumps[:, None] == np.array(names)[None, :]
         days = daily_constraints(

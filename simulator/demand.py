@@ -243,6 +243,7 @@ def generate_demand(
     c, m = config.heat_threshold, config.heat_cap
     heat = config.heat_gain * np.clip(heat_index - c, 0.0, m - c) * summer
     noise = 1.0 + config.day_noise_std * rng.standard_normal(days)
+
     # Expected values, so that the mean day delivers daily_volume_m3 whatever the seed:
     # a working week with its weekend, E[min((Z − c)⁺, m − c)] = E[(Z − c)⁺] − E[(Z − m)⁺]
     # with E[(Z − x)⁺] = φ(x) − x(1 − Φ(x)) for the heat, and E[cos²⁺] = 1/4 over a year;
