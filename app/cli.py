@@ -10,6 +10,7 @@ import argparse
 import json
 import math
 import sys
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -17,13 +18,15 @@ import pandas as pd
 from tqdm import tqdm
 
 from simulator.constraints import OperatingLimits, daily_constraints
-from simulator.dataset import Dataset, read_dataset
+from simulator.dataset import SPLITS, Dataset, read_dataset
 from simulator.errors import HydraulicError, InputError
 from simulator.generate import GenerateConfig, generate_dataset
 from simulator.hydraulics import HydraulicEngine
 from simulator.network import PlantLayout, resolve_network, write_network
 from simulator.replay import replay_schedule
+from simulator.rewards import REWARD_KINDS
 from simulator.schedule import parse_start, step_times
+from simulator.transitions import dataset_transitions
 
 __all__ = ["main"]
 
@@ -205,8 +208,9 @@ def _data_generate(args: argparse.Namespace) -> None:
 def _data_import(args: argparse.Namespace) -> None:
     from simulator.scada import ImportConfig, import_scada
 
+    network = resolve_network(args.network) if args.network else None
     report = import_scada(
-        args.file, args.out, repair=args.repair, overwrite=args.overwrite,
+        args.file, args.out, repair=args.repair, overwrite=args.overwrite, network=network,
         config=ImportConfig(max_gap_minutes=args.max_gap),
     )  # fmt: skip
     if args.json:
@@ -214,6 +218,39 @@ def _data_import(args: argparse.Namespace) -> None:
         return
     for line in report.lines():
         print(line)
+
+
+def _data_transitions(args: argparse.Namespace) -> None:
+    dataset = read_dataset(args.directory)
+    kinds = list(REWARD_KINDS) if args.reward == "both" else [args.reward]
+    rows = []
+    for kind in kinds:
+        t0 = time.perf_counter()
+        transitions = dataset_transitions(dataset, kind)
+        path = transitions.save(args.directory)
+        reward = transitions.reward
+        rows.append(
+            {
+                "reward": kind,
+                "path": str(path),
+                "transitions": len(transitions),
+                "episodes": int(transitions.done.sum()),
+                "per_split": {n: int(transitions.split_mask(n).sum()) for n in SPLITS},
+                "reward_mean": float(reward.mean()),
+                "reward_min": float(reward.min()),
+                "reward_max": float(reward.max()),
+                "seconds": round(time.perf_counter() - t0, 2),
+            }
+        )
+    if args.json:
+        print(json.dumps(_json_safe(rows), indent=2))
+        return
+    for row in rows:
+        print(
+            f"{row['reward']}: {row['transitions']:,} transitions ({row['episodes']} day ends), "
+            f"reward mean {row['reward_mean']:.4f} in [{row['reward_min']:.3f}, "
+            f"{row['reward_max']:.3f}] → {row['path']} ({row['seconds']} s)"
+        )
 
 
 def _data_info(args: argparse.Namespace) -> None:
@@ -328,8 +365,26 @@ def build_parser() -> argparse.ArgumentParser:
         help="a hole longer than this (minutes) between rows is a gap (default 15)",
     )  # fmt: skip
     imp.add_argument("--overwrite", action="store_true", help="replace a data set in DIR")
+    imp.add_argument("--network", metavar="FILE.inp", help=network_help)
     imp.add_argument("--json", action="store_true", help="print the report as JSON")
     imp.set_defaults(handler=_data_import)
+
+    trans = data_commands.add_parser(
+        "transitions",
+        help="turn a data set into offline-RL transitions, saved next to it",
+        description=(
+            "Build (observation stack, action, reward, next stack, done) arrays of a data set "
+            "for reward Π1 (pi1), Π2 (pi2) or both, and save them as transitions-<reward>.npz "
+            "in the data-set directory."
+        ),
+    )
+    trans.add_argument("directory", metavar="DIR", help="data-set directory")
+    trans.add_argument(
+        "--reward", choices=[*REWARD_KINDS, "both"], default="both",
+        help="which reward (default both)",
+    )  # fmt: skip
+    trans.add_argument("--json", action="store_true", help="print JSON")
+    trans.set_defaults(handler=_data_transitions)
 
     show = data_commands.add_parser(
         "info", help="rows, action shares and constraint counts of a data set"

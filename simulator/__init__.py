@@ -1,27 +1,47 @@
-"""The water works: network model, demand, step-wise hydraulics, constraints.
+"""The water works: network model, demand, step-wise hydraulics, constraints, the operator
+emulation, operation data sets, the decision problem (observations, rewards, transitions)
+and its Gymnasium environment (``pumpsched/PumpScheduling-v0``, registered on import).
 
 This package imports nothing else of the project's (``policies`` and ``app`` build on it).
 """
 
-from simulator.constraints import OperatingLimits, RunSummary, summarize
+from simulator.constraints import OperatingLimits, RunSummary, daily_constraints, summarize
+from simulator.dataset import Dataset, read_dataset, write_dataset
+from simulator.env import ENV_ID, EnvConfig, PumpSchedulingEnv, PumpSchedulingVectorEnv
 from simulator.errors import HydraulicError, InputError, NetworkError
 from simulator.hydraulics import EngineConfig, HydraulicEngine, StepResult, Trace
 from simulator.network import NOP, NetworkConfig, PlantLayout, build_network, load_network
+from simulator.problem import ObservationTracker, ProblemConfig
+from simulator.rewards import RewardConfig
+from simulator.transitions import Transitions, build_transitions
 
 __all__ = [
+    "ENV_ID",
     "NOP",
+    "Dataset",
     "EngineConfig",
+    "EnvConfig",
     "HydraulicEngine",
     "HydraulicError",
     "InputError",
     "NetworkConfig",
     "NetworkError",
+    "ObservationTracker",
     "OperatingLimits",
     "PlantLayout",
+    "ProblemConfig",
+    "PumpSchedulingEnv",
+    "PumpSchedulingVectorEnv",
+    "RewardConfig",
     "RunSummary",
     "StepResult",
     "Trace",
+    "Transitions",
     "build_network",
+    "build_transitions",
+    "daily_constraints",
     "load_network",
+    "read_dataset",
     "summarize",
+    "write_dataset",
 ]

@@ -19,8 +19,10 @@ from simulator.hydraulics import Trace
 __all__ = [
     "OperatingLimits",
     "RunSummary",
+    "StepFlags",
     "daily_constraints",
     "pumps_on_from_actions",
+    "step_flags",
     "summarize",
 ]
 
@@ -52,6 +54,73 @@ def pumps_on_from_actions(actions: NDArray[np.integer], n_pumps: int) -> NDArray
         raise ValueError(f"actions must be indices 0..{n_pumps}")
     on: NDArray[np.bool_] = index[:, None] == np.arange(1, n_pumps + 1)[None, :]
     return on
+
+
+@dataclass(frozen=True)
+class StepFlags:
+    """What each step did to the limits (arrays over steps; the definitions used everywhere).
+
+    Attributes
+    ----------
+    low_m, high_m
+        The lowest and highest level of the step (m).
+    below_safety
+        The level was below the safety level during the step.
+    overflow
+        The tank stood at its maximum level.
+    quality
+        The level was below the quality level (the day's condition is met by any such step).
+    starts
+        ``(steps, pumps)``: the pump started at this step.
+    switch
+        The running pumps changed at this step.
+    simultaneous
+        Two or more pumps ran.
+    """
+
+    low_m: NDArray[np.float64]
+    high_m: NDArray[np.float64]
+    below_safety: NDArray[np.bool_]
+    overflow: NDArray[np.bool_]
+    quality: NDArray[np.bool_]
+    starts: NDArray[np.bool_]
+    switch: NDArray[np.bool_]
+    simultaneous: NDArray[np.bool_]
+
+
+def step_flags(
+    level_m: NDArray[np.floating],
+    pumps_on: NDArray[np.bool_],
+    previous_on: NDArray[np.bool_],
+    max_level_m: float,
+    limits: OperatingLimits | None = None,
+    level_end_m: NDArray[np.floating] | None = None,
+    overflow: NDArray[np.bool_] | None = None,
+) -> StepFlags:
+    """The limit flags of steps, each given its start level, its pumps and the pumps before.
+
+    Works on any batch of steps — consecutive steps of one run (``previous_on`` is then
+    ``pumps_on`` shifted by one) or the same step of many episodes at once. Arguments as
+    in :func:`daily_constraints`; ``previous_on`` is ``(steps, pumps)``.
+    """
+    limits = limits or OperatingLimits()
+    level = np.asarray(level_m, dtype=float)
+    low = level if level_end_m is None else np.minimum(level, np.asarray(level_end_m, float))
+    high = level if level_end_m is None else np.maximum(level, np.asarray(level_end_m, float))
+    if overflow is None:
+        overflow = high >= max_level_m - limits.overflow_margin_m
+    on = np.asarray(pumps_on, dtype=bool)
+    before = np.asarray(previous_on, dtype=bool)
+    return StepFlags(
+        low_m=low,
+        high_m=high,
+        below_safety=low < limits.safety_level_m,
+        overflow=np.asarray(overflow, dtype=bool),
+        quality=low < limits.quality_level_m,
+        starts=on & ~before,
+        switch=(on != before).any(axis=1),
+        simultaneous=on.sum(axis=1) > 1,
+    )
 
 
 def daily_constraints(
@@ -114,25 +183,28 @@ def daily_constraints(
         )
     if n == 0:
         raise ValueError("no steps to check")
-    low = level if level_end_m is None else np.minimum(level, np.asarray(level_end_m, float))
-    high = level if level_end_m is None else np.maximum(level, np.asarray(level_end_m, float))
-    if overflow is None:
-        overflow = high >= max_level_m - limits.overflow_margin_m
     before = np.zeros(len(pump_names), bool) if previous_on is None else np.asarray(previous_on)
-    shifted = np.vstack((before[None, :], on[:-1]))
-    starts = on & ~shifted
+    flags = step_flags(
+        level,
+        on,
+        np.vstack((before[None, :], on[:-1])),
+        max_level_m,
+        limits,
+        level_end_m=level_end_m,
+        overflow=overflow,
+    )
     minutes = step_seconds / 60.0
     frame = pd.DataFrame(
         {
             "steps": 1,
-            "minutes_below_safety": (low < limits.safety_level_m) * minutes,
-            "minutes_overflow": np.asarray(overflow, bool) * minutes,
-            "quality_met": low < limits.quality_level_m,
-            "min_level_m": low,
-            "max_level_m": high,
-            "switches": (on != shifted).any(axis=1),
-            "simultaneous_pump_minutes": (on.sum(axis=1) > 1) * minutes,
-            **{f"starts_{name}": starts[:, i] for i, name in enumerate(pump_names)},
+            "minutes_below_safety": flags.below_safety * minutes,
+            "minutes_overflow": flags.overflow * minutes,
+            "quality_met": flags.quality,
+            "min_level_m": flags.low_m,
+            "max_level_m": flags.high_m,
+            "switches": flags.switch,
+            "simultaneous_pump_minutes": flags.simultaneous * minutes,
+            **{f"starts_{name}": flags.starts[:, i] for i, name in enumerate(pump_names)},
         },
         index=pd.Index(times.normalize(), name="date"),
     )

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 import wntr
 
-from app.cli import build_parser
+from app.cli import build_parser, main
 from simulator.network import build_network, network_signature
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,13 +30,16 @@ def subcommands(parser, prefix=()):
                 yield from subcommands(sub, (*prefix, name))
 
 
-def test_every_command_has_help():
+def test_every_command_has_help(capsys):
     commands = [(), *subcommands(build_parser())]
-    assert ("network", "export") in commands and ("simulate",) in commands
-    for command in commands:
-        result = run(*command, "--help")
-        assert result.returncode == 0, command
-        assert "usage: pumpsched" in result.stdout
+    assert ("network", "export") in commands and ("data", "import") in commands
+    for command in commands:  # in-process: the parser is the one the script uses
+        with pytest.raises(SystemExit) as exit_info:
+            main([*command, "--help"])
+        assert exit_info.value.code == 0, command
+        assert "usage: pumpsched" in capsys.readouterr().out
+    result = run("data", "--help")  # and once through the installed script
+    assert result.returncode == 0 and "generate" in result.stdout
 
 
 def test_network_export_reads_back(tmp_path):
