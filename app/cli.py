@@ -17,7 +17,12 @@ from pathlib import Path
 import pandas as pd
 from tqdm import tqdm
 
-from simulator.constraints import OperatingLimits, daily_constraints
+from simulator.constraints import (
+    OperatingLimits,
+    daily_constraints,
+    days_summary,
+    pumps_on_from_names,
+)
 from simulator.dataset import SPLITS, Dataset, read_dataset
 from simulator.errors import HydraulicError, InputError
 from simulator.generate import GenerateConfig, generate_dataset
@@ -139,7 +144,7 @@ def _dataset_figures(dataset: Dataset) -> dict[str, object]:
     frame = dataset.frame
     layout = PlantLayout.from_network(resolve_network(None))
     pumps = list(layout.pump_names)
-    on = frame["pump"].to_numpy()[:, None] == pd.Index(pumps).to_numpy()[None, :]
+    on = pumps_on_from_names(frame["pump"], pumps)
     days = daily_constraints(
         frame["timestamp"], frame["tank_level_m"].to_numpy(), on, pumps,
         layout.tank_max_level_m, int(dataset.manifest.get("step_seconds", 60)),
@@ -153,14 +158,8 @@ def _dataset_figures(dataset: Dataset) -> dict[str, object]:
         "first_timestamp": dataset.manifest.get("first_timestamp"),
         "last_timestamp": dataset.manifest.get("last_timestamp"),
         "action_shares_pct": {a: round(100 * float(shares.get(a, 0.0)), 2) for a in layout.actions},
-        "days": len(days),
         "mean_daily_volume_m3": round(float(frame["demand_m3h"].mean() * 24), 1),
-        "violating_days": int(days["violating"].sum()),
-        "minutes_below_safety": float(days["minutes_below_safety"].sum()),
-        "minutes_overflow": float(days["minutes_overflow"].sum()),
-        "quality_missed_days": int((~days["quality_met"]).sum()),
-        "pump_starts_per_day": {p: round(float(days[f"starts_{p}"].mean()), 2) for p in pumps},
-        "switches_per_day": round(float(days["switches"].mean()), 2),
+        **days_summary(days, pumps),
         "sha256": dataset.sha256,
     }
 

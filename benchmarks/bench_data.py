@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from simulator.constraints import daily_constraints
+from simulator.constraints import daily_constraints, days_summary, pumps_on_from_names
 from simulator.generate import GenerateConfig, generate_dataset
 from simulator.hydraulics import HydraulicEngine
 from simulator.network import build_network
@@ -67,10 +67,11 @@ def main() -> None:
         }
         worst = max(abs(s[a] - PAPER_SHARES[a]) for s in (overall, *per_split.values()) for a in s)
         names = ["NP1", "NP2", "NP3", "NP4"]
-        on = pumps[:, None] == np.array(names)[None, :]
         days = daily_constraints(
-            frame["timestamp"], frame["tank_level_m"].to_numpy(), on, names, 10.0, 60
-        )
+            frame["timestamp"], frame["tank_level_m"].to_numpy(),
+            pumps_on_from_names(pumps, names), names, 10.0, 60,
+        )  # fmt: skip
+        daily_volume = frame.set_index("timestamp")["demand_m3h"].resample("D").sum() / 60
         result["generate"] = {
             "rows": len(frame),
             "seconds": round(generate_s, 2),
@@ -80,18 +81,9 @@ def main() -> None:
             "paper_shares_pct": PAPER_SHARES,
             "max_abs_difference_pp": round(worst, 2),
             "goal_pp": 3.0,
-            "mean_daily_volume_m3": round(float(frame["demand_m3h"].mean() * 24), 1),
-            "max_daily_volume_m3": round(
-                float(frame.set_index("timestamp")["demand_m3h"].resample("D").sum().max() / 60),
-                1,
-            ),
-            "days": len(days),
-            "violating_days": int(days["violating"].sum()),
-            "minutes_below_safety": float(days["minutes_below_safety"].sum()),
-            "minutes_overflow": float(days["minutes_overflow"].sum()),
-            "quality_missed_days": int((~days["quality_met"]).sum()),
-            "pump_starts_per_day": {p: round(float(days[f"starts_{p}"].mean()), 2) for p in names},
-            "switches_per_day": round(float(days["switches"].mean()), 2),
+            "mean_daily_volume_m3": round(float(daily_volume.mean()), 1),
+            "max_daily_volume_m3": round(float(daily_volume.max()), 1),
+            **days_summary(days, names),
         }
 
         engine = HydraulicEngine(build_network(config.network), config.engine)

@@ -21,7 +21,9 @@ __all__ = [
     "RunSummary",
     "StepFlags",
     "daily_constraints",
+    "days_summary",
     "pumps_on_from_actions",
+    "pumps_on_from_names",
     "step_flags",
     "summarize",
 ]
@@ -45,6 +47,29 @@ class OperatingLimits:
     safety_level_m: float = 3.0
     quality_level_m: float = 5.0
     overflow_margin_m: float = 0.02
+
+
+def pumps_on_from_names(
+    pump: Sequence[str] | NDArray[np.object_] | pd.Series, pump_names: Sequence[str]
+) -> NDArray[np.bool_]:
+    """``(steps, pumps)`` on/off matrix of a column of action names (``NOP``, ``NP1`` …)."""
+    names = np.asarray(pump, dtype=object)
+    on: NDArray[np.bool_] = names[:, None] == np.asarray(pump_names, dtype=object)[None, :]
+    return on
+
+
+def days_summary(days: pd.DataFrame, pump_names: Sequence[str]) -> dict[str, object]:
+    """Totals of a :func:`daily_constraints` table, as plain numbers for reports and JSON."""
+    return {
+        "days": len(days),
+        "violating_days": int(days["violating"].sum()),
+        "minutes_below_safety": float(days["minutes_below_safety"].sum()),
+        "minutes_overflow": float(days["minutes_overflow"].sum()),
+        "quality_missed_days": int((~days["quality_met"]).sum()),
+        "simultaneous_pump_minutes": float(days["simultaneous_pump_minutes"].sum()),
+        "pump_starts_per_day": {p: round(float(days[f"starts_{p}"].mean()), 2) for p in pump_names},
+        "switches_per_day": round(float(days["switches"].mean()), 2),
+    }
 
 
 def pumps_on_from_actions(actions: NDArray[np.integer], n_pumps: int) -> NDArray[np.bool_]:
