@@ -191,7 +191,8 @@ def _print_figures(figures: dict[str, object], as_json: bool) -> None:
 
 def _data_generate(args: argparse.Namespace) -> None:
     config = GenerateConfig(
-        years=args.years, seed=args.seed, start=args.start, days=args.days,
+        years=GenerateConfig.years if args.years is None else args.years, seed=args.seed,
+        start=args.start, days=args.days,
         initial_level_m=args.initial_level,
     )  # fmt: skip
     days = config.n_days()
@@ -328,8 +329,9 @@ def build_parser() -> argparse.ArgumentParser:
             "sensor noise; written as Parquet + manifest. Year 1 is train, 2 eval, 3 test."
         ),
     )
-    gen.add_argument("--years", type=int, default=3, metavar="N", help="years (default 3)")
-    gen.add_argument("--days", type=int, metavar="N", help="days instead of whole years")
+    length = gen.add_mutually_exclusive_group()
+    length.add_argument("--years", type=int, metavar="N", help="years (default 3)")
+    length.add_argument("--days", type=int, metavar="N", help="days instead of whole years")
     gen.add_argument("--seed", type=int, default=0, metavar="S", help="seed (default 0)")
     gen.add_argument(
         "--start", default=GenerateConfig.start, metavar="DATE",

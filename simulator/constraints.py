@@ -275,7 +275,8 @@ class RunSummary:
     minutes_empty
         Minutes of steps during which the tank was empty.
     switches
-        Changes of action between consecutive steps.
+        Changes of the running pumps from step to step; a pump running in the first step
+        counts (the engine begins with all pumps off), as in :func:`daily_constraints`.
     pump_starts
         Starts of each pump (a pump running in the first step counts as started:
         the engine begins with all pumps off).
@@ -362,6 +363,6 @@ def summarize(
         minutes_below_safety=float(days["minutes_below_safety"].sum()),
         minutes_overflow=float(days["minutes_overflow"].sum()),
         minutes_empty=float(np.count_nonzero(trace.empty)) * minutes_per_step,
-        switches=int(np.count_nonzero(np.diff(trace.action))),
+        switches=int(days["switches"].sum()),
         pump_starts={name: int(days[f"starts_{name}"].sum()) for name in pumps},
     )

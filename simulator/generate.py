@@ -66,6 +66,10 @@ class GenerateConfig:
         First day (00:00) of the set.
     initial_level_m
         Tank level at the start (m).
+    days
+        Length in days instead of years (``None``: whole years).
+    demand, operator, noise, engine, network
+        The parts' own configurations.
     """
 
     years: int = 3
@@ -78,6 +82,21 @@ class GenerateConfig:
     noise: SensorNoiseConfig = field(default_factory=SensorNoiseConfig)
     engine: EngineConfig = field(default_factory=EngineConfig)
     network: NetworkConfig = field(default_factory=NetworkConfig)
+
+    def __post_init__(self) -> None:
+        try:
+            valid = not pd.isna(pd.Timestamp(self.start))
+        except (ValueError, TypeError):
+            valid = False
+        if not valid:
+            raise InputError(f"start {self.start!r} is not an ISO 8601 date")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise InputError(f"seed {self.seed!r}: it must be a whole number >= 0")
+        if not 0.0 <= self.initial_level_m <= self.network.tank.max_level_m:
+            raise InputError(
+                f"initial tank level {self.initial_level_m!r} m is impossible: it must lie in "
+                f"[0, {self.network.tank.max_level_m:g}] m"
+            )
 
     def n_days(self) -> int:
         """Days covered: ``days`` if given, else the calendar length of ``years`` years."""
@@ -98,10 +117,7 @@ def generate_operation(
 
     ``progress`` is called with the number of days done since its last call.
     """
-    try:
-        start = pd.Timestamp(config.start)
-    except (ValueError, TypeError):
-        raise InputError(f"start {config.start!r} is not an ISO 8601 date") from None
+    start = pd.Timestamp(config.start)
     days = config.n_days()
     dt = config.engine.step_seconds
     demand_frame = generate_demand(start, days, config.seed, dt, config.demand)
@@ -121,7 +137,7 @@ def generate_operation(
         tank_area_m2=layout.tank_area_m2,
         daily_shape=default_demand_m3h(timestamps[:per_day], dt, config.demand),
         config=config.operator,
-        seed=config.seed,
+        seed=(config.seed, 2),  # its own stream: not the demand generator's
         step_seconds=dt,
     )
     level_max = layout.tank_max_level_m

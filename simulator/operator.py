@@ -7,7 +7,7 @@ What the operators do (problem.md §1 and §3), as rules with human variability:
   while demand is low, until the tank reaches the day's fill target (8.6–9.4 m) before
   the morning peak. The block crosses midnight, so NP2 starts about once a day.
 * **Water exchange**: no pump while the level falls below the day's quality target
-  (4.2–4.9 m), so that the level goes below half (5 m) once per operating day.
+  (4.4–4.95 m), so that the level goes below half (5 m) once per operating day.
 * **Top-up** with the other pumps during the afternoon, each about once a day, in a
   random order: NP3 and NP4, and NP1 (the largest) on days of high demand. When the
   top-up starts the operators work out the water still needed until the evening (their
@@ -15,8 +15,9 @@ What the operators do (problem.md §1 and §3), as rules with human variability:
   minus what the tank holds above the evening level they aim at) and share it among the
   pumps by fixed weights; each block stops early if the level gets high.
 * **Safety**: whatever the plan, a pump starts when the level falls to the alarm level
-  (3.6 m), and every pump stops at the stop level (9.6 m): the tank never overflows and
-  stays well above the 3 m safety level.
+  (3.8 m), the largest pump takes over if the level still falls to 3.3 m (either runs at
+  least 30 min and until the level is back above 4.8 m), and every pump stops at the stop
+  level (9.6 m): the tank never overflows and stays above the 3 m safety level.
 * **Human variability**: switches made late (minutes to half an hour), now and then the
   wrong pump started, and rare "lazy" days on which the level is kept high all day so
   that the water-quality condition is missed.
@@ -58,6 +59,8 @@ class OperatorConfig:
         Range of the day's fill target (drawn uniformly each day).
     fill_latest_h
         The night fill ends at this time at the latest, target reached or not.
+    night_end_h
+        Before this time a low level starts the night fill (not a top-up).
     quality_target_m
         Range of the level the tank is let to fall to before the top-up starts.
     evening_start_h
@@ -73,8 +76,14 @@ class OperatorConfig:
         at once (hot days, when the main pump cannot keep up).
     stop_level_m
         Every pump stops at once at this level.
+    safety_min_run_minutes, safety_release_m
+        A pump started by the alarm or boost rule runs at least this long (min) and until
+        the level is this far above the alarm level (m) before the plan takes over again.
     evening_level_m
         Range of the level the top-up aims at for the start of the night fill.
+    evening_level_per_excess_m
+        On a day expected above the mean volume, that aim is raised by this many metres
+        per unit of relative excess (a day of 1.25 × the mean volume: + 0.25 × this).
     topup_weights
         Share of the top-up volume each pump delivers, relative to the others of the day
         (the block durations follow from these and the pumps' flows).
@@ -102,16 +111,20 @@ class OperatorConfig:
     small_pumps: tuple[str, ...] = ("NP3", "NP4")
     fill_target_m: tuple[float, float] = (8.6, 9.4)
     fill_latest_h: float = 9.0
+    night_end_h: float = 6.0
     quality_target_m: tuple[float, float] = (4.4, 4.95)
-    evening_start_h: tuple[float, float] = (21.0, 22.5)
+    evening_start_h: tuple[float, float] = (20.75, 22.25)
     evening_low_level_m: float = 4.0
     topup_high_level_m: float = 8.5
     alarm_level_m: float = 3.8
     boost_level_m: float = 3.3
     stop_level_m: float = 9.6
+    safety_min_run_minutes: float = 30.0
+    safety_release_m: float = 1.0
     evening_level_m: tuple[float, float] = (5.3, 6.3)
+    evening_level_per_excess_m: float = 4.0
     topup_weights: dict[str, float] = field(
-        default_factory=lambda: {"NP1": 2.4, "NP3": 1.15, "NP4": 1.0}
+        default_factory=lambda: {"NP1": 2.3, "NP3": 1.2, "NP4": 1.05}
     )
     duration_jitter: float = 0.2
     pause_minutes: tuple[float, float] = (0.0, 20.0)
@@ -142,7 +155,7 @@ class OperatorEmulation:
         The usual demand of each step of a day, relative (any scale): the operators'
         idea of when the day's water is drawn.
     seed
-        Seed of the human variability.
+        Seed of the human variability (an int or a sequence of ints, as numpy takes).
     step_seconds
         Δt (s) of the steps :meth:`act` is called for.
     """
@@ -154,7 +167,7 @@ class OperatorEmulation:
         tank_area_m2: float,
         daily_shape: NDArray[np.floating],
         config: OperatorConfig | None = None,
-        seed: int = 0,
+        seed: int | Sequence[int] = 0,
         step_seconds: int = 60,
     ) -> None:
         self.config = config or OperatorConfig()
@@ -187,6 +200,8 @@ class OperatorEmulation:
         self.action = 0
         self._phase = _EXCHANGE
         self._pending: tuple[int, float] | None = None
+        self._hold: tuple[int, float, float] | None = None
+        self._minute = 0.0
         self.start_day(c.mean_daily_volume_m3)
 
     # ------------------------------------------------------------------ planning
@@ -202,7 +217,11 @@ class OperatorEmulation:
         if rng.random() < c.lazy_day_probability:
             self._quality_target = c.topup_high_level_m - 1.0  # kept high all day
         self._evening_minute = 60.0 * rng.uniform(*c.evening_start_h)
-        self._evening_level = rng.uniform(*c.evening_level_m)
+        # On days of high demand the evening peak is higher: aim higher before it.
+        excess = max(0.0, guess / c.mean_daily_volume_m3 - 1.0)
+        self._evening_level = (
+            rng.uniform(*c.evening_level_m) + c.evening_level_per_excess_m * excess
+        )
         self._guess = guess
         v0, v1 = c.large_pump_volume_m3
         pumps = list(c.small_pumps)
@@ -225,10 +244,14 @@ class OperatorEmulation:
         self._block_state = "start"
         self._block_pump = 0
         self._block_end = 0.0
+        if self._hold is not None:  # a safety hold carried over midnight: today's clock
+            pump, until, release = self._hold
+            self._hold = (pump, until - self._minute, release)
         self._minute = 0.0
-        # A night fill still running at midnight goes on; otherwise the day starts
-        # with the water exchange.
-        if self._phase != _FILL:
+        # A night fill still running at midnight goes on (and ends in the morning at the
+        # latest); otherwise the day starts with the water exchange.
+        self._fill_carried = self._phase == _FILL
+        if not self._fill_carried:
             self._phase = _EXCHANGE
 
     # ------------------------------------------------------------------ deciding
@@ -239,27 +262,49 @@ class OperatorEmulation:
         self._minute += self._step_minutes
         # Safety first, at once: never overflow, never run low.
         if level_m >= c.stop_level_m and self.action:
+            self._hold = None
             return self._switch(0, minute, now=True)
         if level_m <= c.alarm_level_m and not self.action:
-            return self._switch(self._rescue_pump(), minute, now=True)
+            return self._safety(self._rescue_pump(), minute)
         if level_m <= c.boost_level_m and self.action != self._large:
-            return self._switch(self._large, minute, now=True)  # still falling: the largest
+            return self._safety(self._large, minute)  # still falling: the largest pump
+        if self._hold is not None:
+            pump, until, release = self._hold
+            evening = self._phase in (_TOPUP, _WAIT) and minute >= self._evening_minute
+            if self.action == pump and (minute < until or level_m < release) and not evening:
+                return pump  # a pump started for safety runs until the level has recovered
+            self._hold = None
         return self._switch(self._planned(level_m, minute), minute)
+
+    def _safety(self, pump: int, minute: float) -> int:
+        """Start ``pump`` at once and keep it on for a while (no flapping with the plan)."""
+        c = self.config
+        self._hold = (pump, minute + c.safety_min_run_minutes, c.alarm_level_m + c.safety_release_m)
+        return self._switch(pump, minute, now=True)
 
     def _planned(self, level: float, minute: float) -> int:
         """The action the day's plan asks for now (before safety and human delays)."""
         c = self.config
         main = self._index[c.main_pump]
         if self._phase == _FILL:
-            # The night fill ends at the day's target, or in the morning at the latest.
-            morning = minute < self._evening_minute - 240.0
-            if level >= self._fill_target or (morning and minute >= 60.0 * c.fill_latest_h):
-                self._phase = _EXCHANGE if morning else _DONE
+            # The night fill ends at the day's target; one carried over midnight also in
+            # the morning at the latest. A fill started early (a low level in the
+            # afternoon) that reaches the target before the evening waits for the evening.
+            late = self._fill_carried and minute >= 60.0 * c.fill_latest_h
+            if level >= self._fill_target or late:
+                if self._fill_carried:
+                    self._phase = _EXCHANGE
+                else:
+                    self._phase = _WAIT if minute < self._evening_minute else _DONE
+                self._fill_carried = False
                 return 0
             return main
         if self._phase == _EXCHANGE:
             if level > self._quality_target and minute < self._evening_minute - 120.0:
                 return 0
+            if minute < 60.0 * c.night_end_h:  # low at night: the night fill, not a top-up
+                self._phase, self._fill_carried = _FILL, True
+                return main
             self._phase = _TOPUP
             self._plan_topup(level, minute)
         if self._phase == _TOPUP:
@@ -327,10 +372,13 @@ class OperatorEmulation:
         return pump
 
     def _rescue_pump(self) -> int:
-        """The pump to start at the alarm level: the next unused top-up pump, else NP2."""
-        for pump, _, _, _ in self._plan:
-            if pump not in self._used:
-                return pump
+        """The pump to start at the alarm level: the next unused top-up pump during the
+        day; in the evening, at night or with every top-up pump used, the night fill's."""
+        daytime = 60.0 * self.config.night_end_h <= self._minute < self._evening_minute - 180.0
+        if daytime and self._phase in (_EXCHANGE, _TOPUP):
+            for pump, _, _, _ in self._plan:
+                if pump not in self._used:
+                    return pump
         self._phase = _FILL
         return self._index[self.config.main_pump]
 

@@ -84,7 +84,7 @@ def test_simulate_writes_steps_and_a_summary(tmp_path):
     assert table["pump"].iloc[0] == "NP2" and table["pump"].iloc[6 * 60] == "NOP"
     assert summary["energy_kwh"] == pytest.approx(table["energy_kwh"].sum(), rel=1e-6)
     assert summary["delivered_m3"] == pytest.approx(40_000, rel=1e-3)  # default curve
-    assert summary["switches"] == 11
+    assert summary["switches"] == 12  # 11 changes, and NP2 started at the first step
     assert summary["minutes_below_safety"] == 0 and summary["minutes_overflow"] == 0
     assert summary["pump_starts"] == {"NP1": 1, "NP2": 4, "NP3": 2, "NP4": 1}
     # plain output: one line

@@ -65,9 +65,34 @@ def test_sensor_noise_is_on_the_log_only():
     # the demand itself is the same; its log carries 1 % noise
     ratio = noisy["demand_m3h"] / quiet["demand_m3h"] - 1.0
     assert ratio.std() == pytest.approx(0.01, rel=0.1)
-    # the level transmitter's 1 cm noise shows in the minute-to-minute differences
-    jitter = np.diff(noisy["tank_level_m"].to_numpy()) - np.diff(quiet["tank_level_m"].to_numpy())
-    assert np.median(np.abs(jitter)) < 0.05
+
+    # level noise: second differences of a smooth level are ~0; of σ-noise √6·σ
+    def jitter(frame):
+        level = frame["tank_level_m"].to_numpy()
+        steady = (frame["pump"] == frame["pump"].shift()).to_numpy()
+        second = level[2:] - 2 * level[1:-1] + level[:-2]
+        return second[steady[1:-1] & steady[2:]].std()
+
+    assert jitter(quiet) < 1e-3
+    assert jitter(noisy) == pytest.approx(np.sqrt(6) * 0.01, rel=0.15)
+    # flow noise alone leaves the operation as it was and puts 0.5 % on the flow log
+    flow_only = SensorNoiseConfig(level_std_m=0.0, flow_relative_std=0.005, demand_relative_std=0.0)
+    metered = generate_operation(
+        GenerateConfig(start="2019-07-01", days=2, seed=3, noise=flow_only)
+    )
+    assert metered["pump"].equals(quiet["pump"])
+    running = quiet["flow_m3h"] > 0
+    error = metered["flow_m3h"][running] / quiet["flow_m3h"][running] - 1.0
+    assert error.std() == pytest.approx(0.005, rel=0.1)
+
+
+def test_bad_configurations_are_refused():
+    with pytest.raises(InputError, match="start '2019-13-01'"):
+        GenerateConfig(start="2019-13-01")
+    with pytest.raises(InputError, match="seed -1"):
+        GenerateConfig(seed=-1)
+    with pytest.raises(InputError, match=r"initial tank level 12 m is impossible"):
+        GenerateConfig(initial_level_m=12)
 
 
 def run_cli(*args):
