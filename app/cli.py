@@ -30,6 +30,7 @@ from simulator.hydraulics import HydraulicEngine
 from simulator.network import PlantLayout, resolve_network, write_network
 from simulator.replay import replay_schedule
 from simulator.rewards import REWARD_KINDS
+from simulator.scada import ImportConfig, import_scada
 from simulator.schedule import parse_start, step_times
 from simulator.transitions import dataset_transitions
 
@@ -206,12 +207,10 @@ def _data_generate(args: argparse.Namespace) -> None:
 
 
 def _data_import(args: argparse.Namespace) -> None:
-    from simulator.scada import ImportConfig, import_scada
-
     network = resolve_network(args.network) if args.network else None
     report = import_scada(
         args.file, args.out, repair=args.repair, overwrite=args.overwrite, network=network,
-        config=ImportConfig(max_gap_minutes=args.max_gap),
+        config=ImportConfig(max_gap_minutes=args.max_gap, max_fill_minutes=args.max_fill),
     )  # fmt: skip
     if args.json:
         print(json.dumps(_json_safe(report.as_dict()), indent=2))
@@ -362,8 +361,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="drop bad rows and interpolate gaps instead of failing (and say how many)",
     )  # fmt: skip
     imp.add_argument(
-        "--max-gap", type=float, default=15.0, metavar="MIN",
-        help="a hole longer than this (minutes) between rows is a gap (default 15)",
+        "--max-gap", type=float, default=ImportConfig.max_gap_minutes, metavar="MIN",
+        help="a hole longer than this (minutes) between rows is a gap "
+        f"(default {ImportConfig.max_gap_minutes:g})",
+    )  # fmt: skip
+    imp.add_argument(
+        "--max-fill", type=float, default=ImportConfig.max_fill_minutes, metavar="MIN",
+        help="--repair never fills a gap longer than this "
+        f"(minutes, default {ImportConfig.max_fill_minutes:g})",
     )  # fmt: skip
     imp.add_argument("--overwrite", action="store_true", help="replace a data set in DIR")
     imp.add_argument("--network", metavar="FILE.inp", help=network_help)

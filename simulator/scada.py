@@ -34,20 +34,28 @@ Validation
     finite; its pump is unknown or two pumps are on at once (the plant runs one at a
     time); its level lies outside the tank; a flow, demand or power is negative; a demand
     or flow exceeds ten times the pumps' combined largest flow, or a power ten times the
-    largest pump power (a units mistake, as in :mod:`simulator.schedule`). Among the
-    remaining rows, taken in file order, a timestamp equal to the latest one so far is
-    *duplicated* (both lines named), one before it is *unordered* (both lines named), and
-    a hole longer than :attr:`ImportConfig.max_gap_minutes` between two consecutive kept
-    rows is a *gap* (both lines and its length named) — also where bad rows were dropped.
-    Naive and offset timestamps may be mixed; a log spanning more than
-    :data:`MAX_SPAN_DAYS` days is refused.
+    largest pump power (a units mistake, as in :mod:`simulator.schedule`); a cell that is
+    not finite is one problem (a number), not also a range problem. Of the remaining rows
+    the longest subsequence in time order (timestamps non-decreasing, in file order) is
+    kept — of several, the one whose rows come first — and every other row is *unordered*
+    (named with the rows in order around it), so one mistyped timestamp costs one row,
+    not every row after it; this is worked out only when the rows are not in order
+    (patience sorting, O(n log n)). Of kept rows with equal timestamps the first stays and
+    the others are *duplicated* (both lines named). A hole longer than
+    :attr:`ImportConfig.max_gap_minutes` between two consecutive kept rows is a *gap* (both
+    lines and its length named) — also where bad rows were dropped. Naive and offset
+    timestamps may be mixed; a log spanning more than :data:`MAX_SPAN_DAYS` days is
+    refused.
 
 Without repair, any problem raises :class:`~simulator.errors.InputError` listing them
 (at most :attr:`ImportConfig.max_listed`, then a count) and nothing is written. With
 ``repair=True``, bad rows are dropped, the first of duplicated rows is kept, unordered rows
 are dropped, and gaps are filled like any other interval (below); the report says how many
-rows were dropped and how many minutes lie inside the filled gaps. Holes up to
-``max_gap_minutes`` are bridged the same way with or without repair, uncounted.
+rows were dropped and how many minutes lie inside the filled gaps. A gap longer than
+:attr:`ImportConfig.max_fill_minutes` (6 h) is never filled: the import fails naming it
+(split the log there) and nothing is written. Holes longer than one step and up to
+``max_gap_minutes`` are no problem: they are bridged the same way with or without repair,
+and the steps inside them are counted apart (:attr:`ImportReport.minutes_bridged`).
 
 Resampling
     The grid runs from the first kept timestamp floored to the step (1 min) to the last
@@ -71,6 +79,7 @@ Derived columns
 
 from __future__ import annotations
 
+import bisect
 import hashlib
 import math
 import warnings
@@ -78,6 +87,7 @@ from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -125,7 +135,11 @@ class ImportConfig:
     step_seconds
         Step Δt of the data set (s).
     max_gap_minutes
-        A hole between two consecutive valid rows longer than this (min) is a gap.
+        A hole between two consecutive kept rows longer than this (min) is a gap; shorter
+        holes are bridged by the resampling (and counted).
+    max_fill_minutes
+        The repair never fills a gap longer than this (min): the import fails instead and
+        the log is to be split at the gap.
     utc_offset_hours
         Timestamps with an offset are converted to this fixed offset (h; plant standard
         time, no DST) and made naive.
@@ -139,6 +153,7 @@ class ImportConfig:
 
     step_seconds: int = 60
     max_gap_minutes: float = 15.0
+    max_fill_minutes: float = 360.0
     utc_offset_hours: float = 1.0
     max_listed: int = 20
     table_step_m: float = 0.25
@@ -151,6 +166,7 @@ class ImportConfig:
             raise InputError(f"import step {self.step_seconds!r} s: it must be a positive integer")
         checks = (
             ("max gap", self.max_gap_minutes, "min", 0.0, math.inf, False),
+            ("max fill", self.max_fill_minutes, "min", 0.0, math.inf, False),
             ("UTC offset", self.utc_offset_hours, "h", -14.0, 14.0, True),
             ("table step", self.table_step_m, "m", 0.0, math.inf, False),
             ("demand smoothing", self.demand_smoothing_minutes, "min", 0.0, math.inf, True),
@@ -188,6 +204,10 @@ class ImportReport:
         The columns that were not in the log and how they were made.
     problem_counts
         The number of problems of each kind of :data:`PROBLEM_KINDS` found.
+    minutes_bridged
+        Steps inside holes of up to ``max_gap_minutes`` (longer than one step) between kept
+        rows, with or without repair: steps without a row of their own, resampled from
+        the rows around them (min with the default 60 s step).
     """
 
     dataset: Dataset
@@ -197,6 +217,7 @@ class ImportReport:
     problems: tuple[str, ...]
     derived: tuple[str, ...]
     problem_counts: Mapping[str, int] = field(default_factory=dict)
+    minutes_bridged: int = 0
 
     def lines(self) -> list[str]:
         """The human summary the command line prints, one string per line."""
@@ -220,8 +241,14 @@ class ImportReport:
                 out.append(f"  … and {len(self.problems) - listed:,} more")
         else:
             out.append("no problems found")
+        unit = "minute" if step == 60 else "step"
+        if self.minutes_bridged:
+            max_gap = float(config.get("max_gap_minutes", 15.0))
+            out.append(
+                f"bridged {_plural(self.minutes_bridged, unit)} inside holes of up to "
+                f"{max_gap:g} min (level interpolated, the rest held)"
+            )
         if manifest.get("repair"):
-            unit = "minute" if step == 60 else "step"
             out.append(
                 f"repaired: dropped {_plural(self.rows_dropped, 'row')}, interpolated "
                 f"{_plural(self.minutes_interpolated, unit)} inside gaps"
@@ -245,6 +272,7 @@ class ImportReport:
             "rows_read": self.rows_read,
             "rows_dropped": self.rows_dropped,
             "minutes_interpolated": self.minutes_interpolated,
+            "minutes_bridged": self.minutes_bridged,
             "rows": len(self.dataset.frame),
             "rows_per_split": manifest.get("rows_per_split"),
             "first_timestamp": manifest.get("first_timestamp"),
@@ -541,6 +569,18 @@ class _OperatingTable:
         return out
 
 
+class _Gap(NamedTuple):
+    """A hole longer than ``max_gap_minutes`` between two consecutive kept rows."""
+
+    start_ns: int
+    end_ns: int
+    where: str  # "lines N and M: gap of … min (start → end)"
+
+    @property
+    def minutes(self) -> float:
+        return (self.end_ns - self.start_ns) / 60 / _NS
+
+
 @dataclass(frozen=True)
 class _Log:
     """The kept rows of a log, ordered, and what was found on the way."""
@@ -550,7 +590,7 @@ class _Log:
     rates: dict[str, NDArray[np.float64]]
     action: NDArray[np.int64]
     rows_read: int
-    gaps: tuple[tuple[int, int], ...]  # (earlier, later) time_ns of each gap
+    gaps: tuple[_Gap, ...]
     problems: tuple[str, ...]
     counts: dict[str, int]
 
@@ -675,8 +715,9 @@ def _check_ranges(
     """Levels within the tank; rates ≥ 0 and not beyond what the plant can do."""
     level = numbers["tank_level_m"]
     low, high = layout.tank_min_level_m, layout.tank_max_level_m
+    # A value that is not finite is already a "number" problem: one problem per cell.
     with np.errstate(invalid="ignore"):
-        bad = (level < low) | (level > high)
+        bad = np.isfinite(level) & ((level < low) | (level > high))
     problems.rows(
         "level",
         bad,
@@ -703,9 +744,10 @@ def _check_ranges(
         if column not in numbers:
             continue
         values = numbers[column]
+        finite = np.isfinite(values)
         with np.errstate(invalid="ignore"):
-            negative = values < 0
-            implausible = values > ceiling if ceiling > 0 else np.zeros(len(values), dtype=bool)
+            negative = finite & (values < 0)
+            implausible = finite & (values > ceiling) if ceiling > 0 else np.zeros_like(finite)
         problems.rows(
             "negative", negative, _value_text(values, f"{column} {{value:g}} {unit} is negative")
         )
@@ -720,62 +762,137 @@ def _check_ranges(
     return bad
 
 
+def _longest_ordered(values: list[int]) -> list[int]:
+    """Positions of a longest non-decreasing subsequence of ``values``, earliest on ties.
+
+    Patience sorting from the back gives the length of the longest such subsequence
+    starting at each position (O(n log n)); a forward pass then takes, at each length, the
+    first position that continues the subsequence: of all the longest ones, the one whose
+    positions come first (a row that breaks the order is dropped, not the one before it).
+    """
+    tails: list[int] = []  # tails[k]: the largest start of a subsequence of k + 1 (negated)
+    after = [0] * len(values)
+    for i in range(len(values) - 1, -1, -1):
+        x = -values[i]
+        k = bisect.bisect_right(tails, x)
+        if k == len(tails):
+            tails.append(x)
+        else:
+            tails[k] = x
+        after[i] = k + 1
+    chosen: list[int] = []
+    need, last = len(tails), None
+    for i, value in enumerate(values):
+        if after[i] == need and (last is None or value >= last):
+            chosen.append(i)
+            need, last = need - 1, value
+            if not need:
+                break
+    return chosen
+
+
+def _in_order(t: NDArray[np.int64]) -> NDArray[np.bool_]:
+    """Which of the times ``t`` form the longest non-decreasing subsequence (earliest first).
+
+    A time ≥ every earlier one and ≤ every later one belongs to every longest such
+    subsequence; those times cut the others into runs solved apart, so the work in Python
+    is proportional to the rows out of order and to the runs they disturb.
+    """
+    n = len(t)
+    keep = np.ones(n, dtype=bool)
+    if n < 2:
+        return keep
+    fits = np.ones(n, dtype=bool)
+    fits[1:] &= t[1:] >= np.maximum.accumulate(t)[:-1]
+    fits[:-1] &= t[:-1] <= np.minimum.accumulate(t[::-1])[::-1][1:]
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], (~fits).view(np.int8), [0]))))
+    for a, b in zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True):
+        run = t[a:b]
+        inside = np.ones(b - a, dtype=bool)
+        if a > 0:
+            inside &= run >= t[a - 1]
+        if b < n:
+            inside &= run <= t[b]
+        candidates = np.flatnonzero(inside)
+        keep[a:b] = False
+        keep[a + candidates[_longest_ordered(run[candidates].tolist())]] = True
+    return keep
+
+
 def _check_order(
     time_ns: NDArray[np.int64], bad: NDArray[np.bool_], problems: _Problems
 ) -> NDArray[np.int64]:
-    """The rows to keep: good ones whose timestamp is later than every earlier kept one's.
+    """The rows to keep: the longest time-ordered subsequence of the good rows, deduplicated.
 
-    A row at the time of the latest earlier row is a duplicate (the first is kept), one
-    before it is unordered; both are reported naming that earlier row.
+    When the good rows are not in time order, the longest non-decreasing subsequence of
+    their timestamps stays (of several, the one whose rows come first) and every other row
+    is *unordered*, reported with the rows in order around it: one mistyped timestamp
+    costs one row, not every row after it. Of rows with equal timestamps the first is kept
+    and the others are *duplicates*, reported naming it.
     """
     valid = np.flatnonzero(~bad)
     if len(valid) < 2:
         return valid
     t = time_ns[valid]
-    before = np.maximum.accumulate(t)[:-1]  # the latest time before each row from the 2nd
-    new_latest = np.concatenate(([True], t[1:] > before))
-    holder = np.maximum.accumulate(np.where(new_latest, np.arange(len(t)), 0))[:-1]
-    earlier = np.zeros(len(bad), dtype=np.int64)  # the row that holds the latest time
-    earlier[valid[1:]] = valid[holder]
-    duplicate = np.zeros(len(bad), dtype=bool)
-    duplicate[valid[1:][t[1:] == before]] = True
-    unordered = np.zeros(len(bad), dtype=bool)
-    unordered[valid[1:][t[1:] < before]] = True
+    ordered_already = bool((np.diff(t) >= 0).all())  # the common case: no sorting work
+    in_order = np.ones(len(t), dtype=bool) if ordered_already else _in_order(t)
+    ordered = valid[in_order]  # row indices, non-decreasing in time
+    ot = time_ns[ordered]
+    repeat = np.concatenate(([False], ot[1:] == ot[:-1]))
+    first = ordered[np.maximum.accumulate(np.where(repeat, 0, np.arange(len(ordered))))]
     unit, lines = problems.unit, problems.lines
+    earlier = np.zeros(len(bad), dtype=np.int64)  # the first row of a duplicated time
+    earlier[ordered] = first
+    duplicate = np.zeros(len(bad), dtype=bool)
+    duplicate[ordered[repeat]] = True
     problems.rows(
         "duplicate",
         duplicate,
         lambda i: f"timestamp {_fmt_time(int(time_ns[i]))} duplicates {unit} {lines[earlier[i]]}",
     )
-    problems.rows(
-        "unordered",
-        unordered,
-        lambda i: (
-            f"timestamp {_fmt_time(int(time_ns[i]))} is earlier than {unit} "
-            f"{lines[earlier[i]]}'s {_fmt_time(int(time_ns[earlier[i]]))}; rows must be in "
-            "time order"
-        ),
-    )
-    kept: NDArray[np.int64] = valid[new_latest]
+    unordered = np.zeros(len(bad), dtype=bool)
+    unordered[valid[~in_order]] = True
+
+    def around(i: int) -> str:
+        j = int(np.searchsorted(ordered, i))
+        near = [int(ordered[k]) for k in (j - 1, j) if 0 <= k < len(ordered)]
+        # A row out of place lies before or after both rows in order around it.
+        side = "earlier" if time_ns[i] < time_ns[near[0]] else "later"
+        named = ", ".join(f"{unit} {lines[k]} at {_fmt_time(int(time_ns[k]))}" for k in near)
+        return (
+            f"timestamp {_fmt_time(int(time_ns[i]))} is out of place, {side} than the rows in "
+            f"order around it ({named}); rows must be in time order"
+        )
+
+    problems.rows("unordered", unordered, around)
+    kept: NDArray[np.int64] = ordered[~repeat]
     return kept
 
 
 def _check_gaps(
-    time_ns: NDArray[np.int64], kept: NDArray[np.int64], max_gap_minutes: float, problems: _Problems
-) -> tuple[tuple[int, int], ...]:
-    """Holes longer than ``max_gap_minutes`` between kept rows: their (start, end) times."""
+    time_ns: NDArray[np.int64], kept: NDArray[np.int64], config: ImportConfig, problems: _Problems
+) -> tuple[_Gap, ...]:
+    """Holes longer than ``max_gap_minutes`` between kept rows."""
     kt = time_ns[kept]
     gaps = []
-    for j in np.flatnonzero(np.diff(kt) > max_gap_minutes * 60 * _NS).tolist():
+    max_gap, max_fill = config.max_gap_minutes, config.max_fill_minutes
+    unit, lines = problems.unit, problems.lines
+    for j in np.flatnonzero(np.diff(kt) > max_gap * 60 * _NS).tolist():
         a, b = int(kt[j]), int(kt[j + 1])
+        length = f"gap of {(b - a) / 60 / _NS:,.6g} min ({_fmt_time(a)} → {_fmt_time(b)})"
+        gap = _Gap(a, b, f"{unit}s {lines[kept[j]]} and {lines[kept[j + 1]]}: {length}")
+        too_long = (
+            f"; too long for --repair ({max_fill:g} min at most): split the log"
+            if gap.minutes > max_fill
+            else ""
+        )
         problems.pair(
             "gap",
             int(kept[j]),
             int(kept[j + 1]),
-            f"gap of {(b - a) / 60 / _NS:,.6g} min ({_fmt_time(a)} → {_fmt_time(b)}), longer "
-            f"than {max_gap_minutes:g} min",
+            f"{length}, longer than {max_gap:g} min{too_long}",
         )
-        gaps.append((a, b))
+        gaps.append(gap)
     return tuple(gaps)
 
 
@@ -797,7 +914,7 @@ def _check_rows(
     action, bad_pump = _check_pumps(frame, columns, layout, problems)
     bad_range = _check_ranges(numbers, layout, float(operating.power_kw.max()), problems)
     kept = _check_order(time_ns, bad | bad_number | bad_pump | bad_range, problems)
-    gaps = _check_gaps(time_ns, kept, config.max_gap_minutes, problems)
+    gaps = _check_gaps(time_ns, kept, config, problems)
     return _Log(
         time_ns=time_ns[kept],
         level_m=numbers["tank_level_m"][kept],
@@ -822,7 +939,32 @@ def _problem_message(path: Path, log: _Log, config: ImportConfig) -> str:
     )
 
 
+def _too_long_message(path: Path, gaps: list[_Gap], config: ImportConfig) -> str:
+    limit = f"longer than the {config.max_fill_minutes:g} min that --repair fills"
+    if len(gaps) == 1:
+        found = f"{gaps[0].where}, {limit} (ImportConfig.max_fill_minutes)"
+        where = "the gap"
+    else:
+        shown = [gap.where for gap in gaps[: max(config.max_listed, 1)]]
+        if len(gaps) > len(shown):
+            shown.append(f"… and {len(gaps) - len(shown):,} more")
+        found = f"{len(gaps):,} gaps {limit} (ImportConfig.max_fill_minutes): {'; '.join(shown)}"
+        where = "each of these gaps"
+    return (
+        f"SCADA log {path}: {found}; split the log at {where} and import the parts "
+        "separately; nothing written"
+    )
+
+
 # --------------------------------------------------------------------------- resampling
+def _steps_inside(
+    grid: NDArray[np.int64], starts: NDArray[np.int64], ends: NDArray[np.int64]
+) -> int:
+    """The number of grid points strictly between each start and its end, summed."""
+    inside = np.searchsorted(grid, ends, side="left") - np.searchsorted(grid, starts, side="right")
+    return int(inside.sum())
+
+
 def _grid(log: _Log, step_ns: int, path: Path) -> NDArray[np.int64]:
     first = int(log.time_ns[0])
     start = first - first % step_ns
@@ -923,6 +1065,9 @@ def import_scada(
             f"SCADA log {path}: no valid row left after dropping {log.rows_read:,} bad rows "
             f"(first problem: {log.problems[0] if log.problems else 'none'})"
         )
+    too_long = [gap for gap in log.gaps if gap.minutes > config.max_fill_minutes]
+    if too_long:
+        raise InputError(_too_long_message(path, too_long, config))
 
     step = config.step_seconds
     grid = _grid(log, step * _NS, path)
@@ -931,10 +1076,14 @@ def import_scada(
     level = np.interp((grid - log.time_ns[0]) / _NS, offset / _NS, log.level_m)
     action = log.action[held]
     rates = {c: v[held] for c, v in log.rates.items()}
-    interpolated = sum(
-        int(np.searchsorted(grid, b, side="left") - np.searchsorted(grid, a, side="right"))
-        for a, b in log.gaps
+    interpolated = _steps_inside(
+        grid,
+        np.array([gap.start_ns for gap in log.gaps], dtype=np.int64),
+        np.array([gap.end_ns for gap in log.gaps], dtype=np.int64),
     )
+    hole = np.diff(log.time_ns)
+    short = (hole > step * _NS) & ~(hole > config.max_gap_minutes * 60 * _NS)
+    bridged = _steps_inside(grid, log.time_ns[:-1][short], log.time_ns[1:][short])
 
     derived: list[str] = []
     source_note = (
@@ -990,6 +1139,7 @@ def import_scada(
         "rows_read": log.rows_read,
         "rows_dropped": rows_dropped,
         "minutes_interpolated": interpolated,
+        "minutes_bridged": bridged,
         "derived": derived,
         "problem_counts": log.counts,
         "input_median_interval_s": float(np.median(intervals)) / _NS if len(intervals) else None,
@@ -1013,4 +1163,5 @@ def import_scada(
         problems=log.problems,
         derived=tuple(derived),
         problem_counts=log.counts,
+        minutes_bridged=bridged,
     )

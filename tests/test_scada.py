@@ -131,8 +131,12 @@ BAD_ROWS = [
     ("2026-06-01T00:01,5.0,800,NP2", "line 4: timestamp 2026-06-01 00:01:00 duplicates line 3"),
     (
         "2026-06-01T00:00:30,5.0,800,NP2",
-        "line 4: timestamp 2026-06-01 00:00:30 is earlier than line 3's",
+        r"line 4: timestamp 2026-06-01 00:00:30 is out of place, earlier than the rows in "
+        r"order around it \(line 3 at 2026-06-01 00:01:00, line 5 at 2026-06-01 00:03:00\)",
     ),
+    ("2026-06-01T00:02,inf,800,NP2", "line 4: tank_level_m 'inf' is not a finite number"),
+    ("2026-06-01T00:02,5.0,-inf,NP2", "line 4: demand_m3h '-inf' is not a finite number"),
+    ("2026-06-01T00:02,5.0,inf,NP2", "line 4: demand_m3h 'inf' is not a finite number"),
 ]
 
 
@@ -199,6 +203,7 @@ def test_repair_drops_bad_rows_keeps_first_duplicates_and_fills_gaps(tmp_path):
     log = write(tmp_path / "log.csv", HEADER, rows)
     report = import_scada(log, tmp_path / "set", repair=True)
     assert (report.rows_read, report.rows_dropped, report.minutes_interpolated) == (8, 3, 39)
+    assert report.minutes_bridged == 1  # 00:02, between lines 3 and 7
     assert dict(report.problem_counts) == {"number": 1, "duplicate": 1, "unordered": 1, "gap": 1}
     assert [p.split(":")[0] for p in report.problems] == [
         "line 4",
@@ -218,6 +223,7 @@ def test_repair_drops_bad_rows_keeps_first_duplicates_and_fills_gaps(tmp_path):
     manifest = report.dataset.manifest
     assert manifest["repair"] is True
     assert (manifest["rows_dropped"], manifest["minutes_interpolated"]) == (3, 39)
+    assert manifest["minutes_bridged"] == 1
     assert "repaired: dropped 3 rows, interpolated 39 minutes inside gaps" in report.lines()
 
 
@@ -225,8 +231,174 @@ def test_a_mistyped_year_does_not_fill_decades(tmp_path):
     rows = minutes("2026-06-01T00:00", 3) + minutes("2062-06-01T00:00", 1)
     log = write(tmp_path / "log.csv", HEADER, rows)
     with pytest.raises(InputError, match=r"spans 13,149 days .* more than the 3660 days"):
-        import_scada(log, tmp_path / "set", repair=True)
+        config = ImportConfig(max_fill_minutes=1e8)  # past the guard of the gap length
+        import_scada(log, tmp_path / "set", repair=True, config=config)
     assert only_source_left(tmp_path)
+
+
+def plant_rows(start, n):
+    """``n`` clean one-minute rows from ``start`` with levels inside the tank."""
+    times = pd.date_range(start, periods=n, freq="1min").strftime("%Y-%m-%dT%H:%M:%S")
+    level = 5.0 + 2.0 * np.sin(np.arange(n) / 97.0)
+    return [
+        f"{t},{lv:.4f},{800 + i % 50},NP2"
+        for i, (t, lv) in enumerate(zip(times, level, strict=True))
+    ]
+
+
+def test_a_mistyped_year_mid_file_is_the_one_row_out_of_place(tmp_path):
+    rows = plant_rows("2019-01-01", 2 * 1440)
+    rows[999] = rows[999].replace("2019-01-01", "2020-01-01", 1)  # line 1001 (16:39)
+    log = write(tmp_path / "log.csv", HEADER, rows)
+    with pytest.raises(InputError) as caught:
+        import_scada(log, tmp_path / "set")
+    text = str(caught.value)
+    assert "1 problem (1 unordered timestamp): line 1001: timestamp 2020-01-01 16:39:00 is " in text
+    assert (
+        "out of place, later than the rows in order around it (line 1000 at 2019-01-01 "
+        "16:38:00, line 1002 at 2019-01-01 16:40:00); rows must be in time order" in text
+    )
+    assert only_source_left(tmp_path)
+    report = import_scada(log, tmp_path / "set", repair=True)
+    assert (report.rows_read, report.rows_dropped, report.minutes_interpolated) == (2880, 1, 0)
+    assert report.minutes_bridged == 1  # 16:39, between lines 1000 and 1002
+    assert dict(report.problem_counts) == {"unordered": 1}
+    frame = report.dataset.frame
+    assert frame["timestamp"].tolist() == list(
+        pd.date_range("2019-01-01", periods=2880, freq="1min")
+    )
+    level = 5.0 + 2.0 * np.sin(np.arange(2880) / 97.0)
+    assert frame["tank_level_m"].iloc[999] == pytest.approx(
+        (level[998] + level[1000]) / 2, abs=1e-4
+    )
+
+
+def test_a_year_typo_in_the_first_row_or_a_swap_keeps_the_rest(tmp_path):
+    rows = plant_rows("2019-01-01", 60)
+    rows[0] = rows[0].replace("2019", "2091", 1)  # line 2: later than everything after it
+    rows[30], rows[31] = rows[31], rows[30]  # lines 32/33 swapped: the later line goes
+    report = import_scada(write(tmp_path / "log.csv", HEADER, rows), tmp_path / "set", repair=True)
+    assert [p.split(": timestamp")[0] for p in report.problems] == ["line 2", "line 33"]
+    assert (
+        "later than the rows in order around it (line 3 at 2019-01-01 00:01:00)"
+        in (report.problems[0])
+    )
+    assert (report.rows_dropped, len(report.dataset.frame)) == (2, 59)
+
+
+def test_rows_kept_are_the_longest_ordered_subsequence_earliest_first():
+    from simulator.scada import _in_order
+
+    def brute(t):
+        """O(n²) longest non-decreasing subsequence, lexicographically first indices."""
+        n = len(t)
+        after = [1] * n  # the longest such subsequence starting at i
+        for i in range(n - 1, -1, -1):
+            after[i] = 1 + max((after[j] for j in range(i + 1, n) if t[j] >= t[i]), default=0)
+        keep, need, last = [], max(after), -math.inf
+        for i in range(n):
+            if need and after[i] == need and t[i] >= last:
+                keep.append(i)
+                need, last = need - 1, t[i]
+        return keep
+
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        n = int(rng.integers(1, 40))
+        t = np.sort(rng.integers(0, 30, n)).astype(np.int64)
+        for k in rng.integers(0, n, int(rng.integers(0, 5))):  # a few rows moved at random
+            t[k] = rng.integers(-5, 35)
+        assert np.flatnonzero(_in_order(t)).tolist() == brute(t.tolist())
+
+
+def test_a_gap_longer_than_max_fill_minutes_is_never_filled(tmp_path):
+    rows = plant_rows("2026-06-01T00:00", 3) + plant_rows("2026-06-01T07:00", 2)
+    log = write(tmp_path / "log.csv", HEADER, rows)
+    with pytest.raises(InputError) as caught:
+        import_scada(log, tmp_path / "set", repair=True)
+    text = str(caught.value)
+    assert text.startswith(
+        f"SCADA log {log}: lines 4 and 5: gap of 418 min (2026-06-01 00:02:00 → 2026-06-01 "
+        "07:00:00), longer than the 360 min that --repair fills"
+    )
+    assert "split the log" in text and text.endswith("nothing written")
+    assert only_source_left(tmp_path)
+    with pytest.raises(InputError, match=r"longer than 15 min; too long for --repair \(360 min"):
+        import_scada(log, tmp_path / "set")
+    assert only_source_left(tmp_path)
+    config = ImportConfig(max_fill_minutes=418)
+    report = import_scada(log, tmp_path / "set", repair=True, config=config)
+    assert (report.minutes_interpolated, len(report.dataset.frame)) == (417, 422)
+    assert report.dataset.manifest["import_config"]["max_fill_minutes"] == 418
+    # Two such gaps are both named.
+    rows = rows + plant_rows("2026-06-02T00:00", 2)
+    log = write(tmp_path / "log.csv", HEADER, rows)
+    with pytest.raises(InputError) as caught:
+        import_scada(log, tmp_path / "two", repair=True)
+    assert str(caught.value).startswith(
+        f"SCADA log {log}: 2 gaps longer than the 360 min that --repair fills "
+        "(ImportConfig.max_fill_minutes): lines 4 and 5: gap of 418 min"
+    )
+    assert "; lines 6 and 7: gap of 1,019 min (" in str(caught.value)
+
+
+def test_short_holes_are_bridged_and_counted(tmp_path):
+    # Rows 00:00 … 00:05 and 00:15 … 00:20: a 10-minute hole, within max_gap_minutes (15).
+    rows = plant_rows("2026-06-01T00:00", 6) + plant_rows("2026-06-01T00:15", 6)
+    report = import_scada(write(tmp_path / "log.csv", HEADER, rows), tmp_path / "set")
+    assert report.problems == () and len(report.dataset.frame) == 21
+    # 00:06 … 00:14 lie inside the hole: 9 minutes without a row of their own.
+    assert (report.minutes_bridged, report.minutes_interpolated) == (9, 0)
+    assert report.dataset.manifest["minutes_bridged"] == 9
+    assert report.as_dict()["minutes_bridged"] == 9
+    lines = report.lines()
+    assert lines[1] == "no problems found"
+    assert lines[2] == (
+        "bridged 9 minutes inside holes of up to 15 min (level interpolated, the rest held)"
+    )
+    # A 5-minute log: 4 of every 5 minutes are bridged.
+    five = [f"2026-06-01T00:{m:02d},5.0,800,NP2" for m in range(0, 25, 5)]
+    report = import_scada(write(tmp_path / "five.csv", HEADER, five), tmp_path / "five")
+    assert report.minutes_bridged == 16 and len(report.dataset.frame) == 21
+
+
+@pytest.mark.parametrize(
+    ("cell", "header"),
+    [
+        ("2026-06-01T00:02,inf,800,NP2", HEADER),
+        ("2026-06-01T00:02,-inf,800,NP2", HEADER),
+        ("2026-06-01T00:02,5.0,-inf,NP2", HEADER),
+        ("2026-06-01T00:02,5.0,inf,NP2", HEADER),
+        ("2026-06-01T00:02,5.0,800,NP2,inf", HEADER + ",power_kw"),
+        ("2026-06-01T00:02,5.0,800,NP2,-inf", HEADER + ",power_kw"),
+    ],
+)
+def test_an_infinite_cell_is_one_problem(tmp_path, cell, header):
+    extra = ",200" if header.endswith("power_kw") else ""
+    rows = [r + extra for r in minutes("2026-06-01T00:00", 5)]
+    rows[2] = cell
+    log = write(tmp_path / "log.csv", header, rows)
+    report = import_scada(log, tmp_path / "set", repair=True)
+    assert dict(report.problem_counts) == {"number": 1} and len(report.problems) == 1
+    assert report.problems[0].startswith("line 4: ") and "not a finite number" in report.problems[0]
+
+
+def test_a_crlf_log_imports_with_the_right_line_numbers(tmp_path):
+    rows = minutes("2026-06-01T00:00", 6)
+    rows.insert(2, "")  # file line 4 is blank
+    rows[4] = rows[4].replace("NP2", "NP9")  # file line 6
+    log = tmp_path / "log.csv"
+    log.write_bytes(("\r\n".join([HEADER, *rows]) + "\r\n").encode())
+    with pytest.raises(
+        InputError, match=r"1 problem \(1 unknown pump state\): line 6: unknown pump 'NP9'"
+    ):
+        import_scada(log, tmp_path / "set")
+    report = import_scada(log, tmp_path / "set", repair=True)
+    frame = report.dataset.frame
+    assert report.rows_read == 6 and report.rows_dropped == 1 and len(frame) == 6
+    assert frame["pump"].tolist() == ["NP2"] * 6  # no stray carriage return in the last column
+    assert frame["demand_m3h"].tolist() == [800.0] * 6
+    assert frame["tank_level_m"].iloc[:3].tolist() == pytest.approx([5.0, 5.01, 5.02])
 
 
 def test_repair_with_no_valid_row_fails(tmp_path):
@@ -457,3 +629,7 @@ def test_config_is_checked():
         ImportConfig(max_gap_minutes=0)
     with pytest.raises(InputError, match="UTC offset"):
         ImportConfig(utc_offset_hours=math.inf)
+    with pytest.raises(InputError, match="max fill 0 min"):
+        ImportConfig(max_fill_minutes=0)
+    with pytest.raises(InputError, match="max fill"):
+        ImportConfig(max_fill_minutes=math.inf)
