@@ -28,8 +28,9 @@ from simulator.errors import HydraulicError, InputError
 from simulator.generate import GenerateConfig, generate_dataset
 from simulator.hydraulics import HydraulicEngine
 from simulator.network import PlantLayout, resolve_network, write_network
+from simulator.problem import ProblemConfig
 from simulator.replay import replay_schedule
-from simulator.rewards import REWARD_KINDS
+from simulator.rewards import REWARD_KINDS, RewardConfig
 from simulator.scada import ImportConfig, import_scada
 from simulator.schedule import parse_start, step_times
 from simulator.transitions import dataset_transitions
@@ -140,10 +141,9 @@ def _simulate(args: argparse.Namespace) -> None:
 
 
 # --------------------------------------------------------------------------- data
-def _dataset_figures(dataset: Dataset) -> dict[str, object]:
+def _dataset_figures(dataset: Dataset, layout: PlantLayout) -> dict[str, object]:
     """Rows, span, action shares and the per-day constraint counts of a data set."""
     frame = dataset.frame
-    layout = PlantLayout.from_network(resolve_network(None))
     pumps = list(layout.pump_names)
     on = pumps_on_from_names(frame["pump"], pumps)
     days = daily_constraints(
@@ -199,7 +199,7 @@ def _data_generate(args: argparse.Namespace) -> None:
     days = config.n_days()
     with tqdm(total=days, unit="day", disable=None, file=sys.stderr) as bar:
         dataset = generate_dataset(args.out, config, overwrite=args.overwrite, progress=bar.update)
-    figures = _dataset_figures(dataset)
+    figures = _dataset_figures(dataset, _layout(None))
     figures["generation_seconds"] = dataset.manifest.get("generation_seconds")
     _print_figures(figures, args.json)
     if not args.json:
@@ -219,13 +219,22 @@ def _data_import(args: argparse.Namespace) -> None:
         print(line)
 
 
+def _layout(network: str | None) -> PlantLayout:
+    return PlantLayout.from_network(resolve_network(network))
+
+
 def _data_transitions(args: argparse.Namespace) -> None:
-    dataset = read_dataset(args.directory)
+    layout = _layout(args.network)
+    dataset = read_dataset(args.directory, layout.actions, layout.tank_max_level_m)
+    problem = ProblemConfig().for_layout(layout)
     kinds = list(REWARD_KINDS) if args.reward == "both" else [args.reward]
     rows = []
     for kind in kinds:
         t0 = time.perf_counter()
-        transitions = dataset_transitions(dataset, kind)
+        transitions = dataset_transitions(
+            dataset, kind, problem, RewardConfig(max_level_m=layout.tank_max_level_m),
+            tank_area_m2=layout.tank_area_m2,
+        )  # fmt: skip
         path = transitions.save(args.directory)
         reward = transitions.reward
         rows.append(
@@ -253,7 +262,9 @@ def _data_transitions(args: argparse.Namespace) -> None:
 
 
 def _data_info(args: argparse.Namespace) -> None:
-    _print_figures(_dataset_figures(read_dataset(args.directory)), args.json)
+    layout = _layout(args.network)
+    dataset = read_dataset(args.directory, layout.actions, layout.tank_max_level_m)
+    _print_figures(_dataset_figures(dataset, layout), args.json)
 
 
 # --------------------------------------------------------------------------- parser
@@ -389,6 +400,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--reward", choices=[*REWARD_KINDS, "both"], default="both",
         help="which reward (default both)",
     )  # fmt: skip
+    trans.add_argument("--network", metavar="FILE.inp", help=network_help)
     trans.add_argument("--json", action="store_true", help="print JSON")
     trans.set_defaults(handler=_data_transitions)
 
@@ -396,6 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
         "info", help="rows, action shares and constraint counts of a data set"
     )
     show.add_argument("directory", metavar="DIR", help="data-set directory")
+    show.add_argument("--network", metavar="FILE.inp", help=network_help)
     show.add_argument("--json", action="store_true", help="print JSON")
     show.set_defaults(handler=_data_info)
     return parser
