@@ -20,7 +20,8 @@ interpolated linearly and periodically to the simulation step.
   excess (an AR(1) "heat" index above a threshold, weighted towards midsummer) spread by
   :math:`g`, a garden-watering shape peaking in the evening, and :math:`\\eta_t` AR(1)
   noise at the step scale. The factors are scaled so that their expectation is 1: the
-  mean daily volume is ``daily_volume_m3`` and the hottest days reach about 1.5 × that.
+  mean daily volume is ``daily_volume_m3``; the hottest day of a three-year set reaches
+  1.3–1.6 × that (median over seeds about 1.5 ×).
 """
 
 from __future__ import annotations

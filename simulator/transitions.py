@@ -17,7 +17,7 @@ Every row t of a data set (one step, see :mod:`simulator.dataset`) is one transi
 * :math:`d_t` is True at the last step of each operating day (episodes are days).
 
 Observations are stored once, ``(N, 10)`` float32, with int32 stack indices into them:
-three years (1,576,800 rows) take 142 MB (file and memory), where materialised
+three years (about 1.58 million rows) take 142 MB (file and memory), where materialised
 :math:`s_t` and :math:`s_{t+1}` (``(N, 4, 10)`` float32 each) would take 505 MB.
 The file ``transitions-<kind>.npz`` holds the arrays, the configurations and the SHA-256
 of the data set it was built from; :meth:`Transitions.load` refuses a stale file.
