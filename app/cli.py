@@ -267,6 +267,55 @@ def _data_info(args: argparse.Namespace) -> None:
     _print_figures(_dataset_figures(dataset, layout), args.json)
 
 
+# --------------------------------------------------------------------------- train
+def _train(args: argparse.Namespace) -> None:
+    from policies.training import TrainConfig, train
+
+    config = TrainConfig(
+        algo=args.algo, reward=args.reward, replay=args.replay, steps=args.steps,
+        seed=args.seed, checkpoint_every=args.checkpoint_every, log_every=args.log_every,
+        eval_every=args.eval_every, eval_days=args.eval_days,
+    )  # fmt: skip
+    with tqdm(total=config.steps, unit="upd", disable=None, file=sys.stderr) as bar:
+
+        def progress(step: int, figures: dict[str, float]) -> None:
+            bar.n = step
+            if step % 100 == 0 or step == config.steps:
+                bar.set_postfix(
+                    loss=f"{figures.get('loss', float('nan')):.4g}",
+                    q=f"{figures.get('q_mean', float('nan')):.3g}",
+                    refresh=False,
+                )
+                bar.refresh()
+
+        result = train(args.data, args.out, config, resume=args.resume, progress=progress)
+    summary = {
+        "out": str(result.out),
+        "steps": result.steps,
+        "seconds": round(result.seconds, 1),
+        "train": result.last_train,
+        "eval": result.last_eval,
+    }
+    if args.json:
+        print(json.dumps(_json_safe(summary), indent=2))
+        return
+    t = result.last_train
+    print(
+        f"trained {config.algo} ({config.reward}, {config.replay} replay) to update "
+        f"{result.steps:,} in {result.seconds:.1f} s: loss {t.get('loss', float('nan')):.4g}, "
+        f"mean Q {t.get('q_mean', float('nan')):.4g} → {result.out / 'policy.pt'}"
+    )
+    e = result.last_eval
+    if e is not None:
+        print(
+            f"evaluation on {e['days']} eval days: {e['energy_kwh']:,.0f} kWh "
+            f"({e['energy_vs_recorded_pct']:+.2f} % vs recorded, raw), "
+            f"{e['minutes_below_safety']:g} min below 3 m, {e['minutes_overflow']:g} min "
+            f"overflowing, quality missed on {e['quality_missed_days']} days, "
+            f"{e['switches_per_day']:.1f} switches/day"
+        )
+
+
 # --------------------------------------------------------------------------- parser
 def _levels(text: str) -> list[float]:
     try:
@@ -403,6 +452,42 @@ def build_parser() -> argparse.ArgumentParser:
     trans.add_argument("--network", metavar="FILE.inp", help=network_help)
     trans.add_argument("--json", action="store_true", help="print JSON")
     trans.set_defaults(handler=_data_transitions)
+
+    tr = commands.add_parser(
+        "train",
+        help="train an offline learner on a data set's transitions (resumable job)",
+        description=(
+            "Train DQN, Double DQN, REM or discrete BCQ on the LSTM-DQN network from the "
+            "train split of a data set, with uniform or prioritised replay; checkpoints, "
+            "metrics.jsonl, periodic evaluation on eval-year days, and policy.pt at the end."
+        ),
+    )
+    tr.add_argument("--algo", required=True, help="dqn, ddqn, rem or bcq")
+    tr.add_argument("--reward", default="pi1", help="pi1 (efficiency) or pi2 (electricity)")
+    tr.add_argument("--replay", default="uniform", help="uniform or per")
+    tr.add_argument("--steps", type=int, required=True, metavar="N", help="gradient updates")
+    tr.add_argument("--seed", type=int, default=0, metavar="S", help="seed (default 0)")
+    tr.add_argument("--data", required=True, metavar="DIR", help="data-set directory")
+    tr.add_argument("--out", required=True, metavar="DIR", help="run directory")
+    tr.add_argument(
+        "--checkpoint-every", type=int, default=10_000, metavar="M",
+        help="updates between checkpoints (default 10000)",
+    )  # fmt: skip
+    tr.add_argument(
+        "--log-every", type=int, default=1_000, metavar="L",
+        help="updates between metric lines (default 1000)",
+    )  # fmt: skip
+    tr.add_argument(
+        "--eval-every", type=int, default=0, metavar="E",
+        help="updates between evaluations on eval-year days (default 0: only at the end)",
+    )  # fmt: skip
+    tr.add_argument(
+        "--eval-days", type=int, default=7, metavar="D",
+        help="eval-year days per evaluation (default 7; 0: none)",
+    )  # fmt: skip
+    tr.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
+    tr.add_argument("--json", action="store_true", help="print the summary as JSON")
+    tr.set_defaults(handler=_train)
 
     show = data_commands.add_parser(
         "info", help="rows, action shares and constraint counts of a data set"

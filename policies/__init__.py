@@ -1,4 +1,6 @@
-"""What decides: learners, replay and sample selection, SIMIL, the optimum, evaluation.
+"""What decides: the LSTM-DQN network, the offline learners (DQN, Double DQN, REM,
+discrete BCQ), replay over a fixed data set (uniform, PER), rollouts through the
+environment and the training job.
 
-Builds on ``simulator``; never imports ``app``. The learners arrive with later issues.
+This package builds on ``simulator`` and never imports ``app``.
 """
