@@ -25,6 +25,7 @@ from simulator.constraints import (
 )
 from simulator.dataset import SPLITS, Dataset, read_dataset
 from simulator.errors import HydraulicError, InputError
+from simulator.files import write_atomically
 from simulator.generate import GenerateConfig, generate_dataset
 from simulator.hydraulics import HydraulicEngine
 from simulator.network import PlantLayout, resolve_network, write_network
@@ -60,13 +61,12 @@ def _output_path(text: str) -> Path:
 
 
 def _write_csv_atomically(frame: pd.DataFrame, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        frame.to_csv(tmp, index=False, float_format="%.7g", date_format="%Y-%m-%dT%H:%M:%S%z")
-        tmp.replace(path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    write_atomically(
+        path,
+        lambda tmp: frame.to_csv(
+            tmp, index=False, float_format="%.7g", date_format="%Y-%m-%dT%H:%M:%S%z"
+        ),
+    )
 
 
 # --------------------------------------------------------------------------- network

@@ -22,7 +22,6 @@ DIR`` calls :func:`train`. The run directory holds
 from __future__ import annotations
 
 import json
-import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
@@ -38,6 +37,7 @@ from policies.replay import REPLAYS, PERConfig, make_replay
 from simulator.dataset import Dataset, read_dataset
 from simulator.env import EnvConfig
 from simulator.errors import InputError
+from simulator.files import write_atomically
 from simulator.rewards import REWARD_KINDS
 from simulator.transitions import Transitions, dataset_transitions
 
@@ -116,15 +116,6 @@ def _transitions(dataset: Dataset, kind: str) -> Transitions:
         return transitions
 
 
-def _write_atomically(path: Path, write: Callable[[Path], None]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def _append(path: Path, record: dict[str, Any]) -> None:
     with path.open("a") as handle:
         handle.write(json.dumps(record) + "\n")
@@ -190,7 +181,7 @@ def train(
 
     def save_checkpoint() -> None:
         state = {"learner": learner.state_dict(), "replay": replay.state_dict(), "step": step}
-        _write_atomically(checkpoint_path, lambda p: torch.save(state, p))
+        write_atomically(checkpoint_path, lambda p: torch.save(state, p))
 
     t0 = time.perf_counter()
     window: dict[str, list[float]] = {}
@@ -225,5 +216,5 @@ def train(
         "problem": transitions.problem_config.to_dict(),
         "rewards": transitions.reward_config.to_dict(),
     }
-    _write_atomically(out / POLICY, lambda p: learner.save(p, meta))
+    learner.save(out / POLICY, meta)  # written atomically by the learner
     return TrainResult(out, step, time.perf_counter() - t0, last_train, last_eval)

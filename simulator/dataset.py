@@ -32,7 +32,6 @@ place, so a failed run leaves nothing behind and an existing set is never half-r
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -46,6 +45,7 @@ import numpy as np
 import pandas as pd
 
 from simulator.errors import InputError
+from simulator.files import file_sha256
 
 __all__ = [
     "COLUMNS",
@@ -170,14 +170,6 @@ def validate_frame(
         raise InputError(f"data set splits must be among {', '.join(SPLITS)}")
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def _summary(frame: pd.DataFrame) -> dict[str, Any]:
     counts = frame["split"].value_counts()
     return {
@@ -235,7 +227,7 @@ def write_dataset(
             "step_seconds": step_seconds,
             "columns": list(COLUMNS),
             **_summary(frame),
-            "sha256": _sha256(data_path),
+            "sha256": file_sha256(data_path),
         }
         (staging / MANIFEST_FILE).write_text(json.dumps(full, indent=2, default=str) + "\n")
         if target.exists():
@@ -277,7 +269,7 @@ def read_dataset(
             f"data set {path}: layout version {manifest.get('version')!r}; this pumpsched "
             f"reads version {FORMAT_VERSION}"
         )
-    if verify and _sha256(data_path) != manifest.get("sha256"):
+    if verify and file_sha256(data_path) != manifest.get("sha256"):
         raise InputError(f"data set {path}: {DATA_FILE} does not match its manifest's hash")
     try:
         frame = pd.read_parquet(data_path)

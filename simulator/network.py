@@ -22,6 +22,7 @@ from wntr.network import WaterNetworkModel
 
 from simulator.demand import DemandConfig, hourly_multipliers
 from simulator.errors import NetworkError
+from simulator.files import write_atomically
 
 __all__ = [
     "NOP",
@@ -239,14 +240,9 @@ def resolve_network(path: str | Path | None) -> WaterNetworkModel:
 
 def write_network(wn: WaterNetworkModel, path: str | Path) -> None:
     """Write ``wn`` as an EPANET 2.2 file in m³/h units, atomically (temp file + rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        wntr.network.write_inpfile(wn, str(tmp), units=INP_FLOW_UNITS)
-        tmp.replace(path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    write_atomically(
+        path, lambda tmp: wntr.network.write_inpfile(wn, str(tmp), units=INP_FLOW_UNITS)
+    )
 
 
 @dataclass(frozen=True)

@@ -80,7 +80,6 @@ Derived columns
 from __future__ import annotations
 
 import bisect
-import hashlib
 import math
 import warnings
 from collections import Counter
@@ -96,6 +95,7 @@ from wntr.network import WaterNetworkModel
 
 from simulator.dataset import SPLITS, Dataset, split_by_year, write_dataset
 from simulator.errors import InputError
+from simulator.files import file_sha256
 from simulator.hydraulics import EngineConfig, HydraulicEngine
 from simulator.network import PlantLayout, build_network
 from simulator.schedule import IMPLAUSIBLE_DEMAND_FACTOR
@@ -1005,11 +1005,6 @@ def _to_plant_time(moment: pd.Timestamp, offset_hours: float) -> pd.Timestamp:
     return (moment.tz_convert("UTC") + pd.Timedelta(hours=offset_hours)).tz_localize(None)
 
 
-def _file_sha256(path: Path) -> str:
-    with path.open("rb") as handle:
-        return hashlib.file_digest(handle, "sha256").hexdigest()
-
-
 def import_scada(
     source: str | Path,
     out_dir: str | Path,
@@ -1134,7 +1129,7 @@ def import_scada(
     manifest: dict[str, object] = {
         "source": "imported",
         "origin": path.name,
-        "origin_sha256": _file_sha256(path),
+        "origin_sha256": file_sha256(path),
         "repair": repair,
         "rows_read": log.rows_read,
         "rows_dropped": rows_dropped,

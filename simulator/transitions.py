@@ -26,8 +26,6 @@ of the data set it was built from; :meth:`Transitions.load` refuses a stale file
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,6 +36,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from simulator.dataset import MANIFEST_FILE, SPLITS, Dataset, validate_frame
 from simulator.errors import InputError
+from simulator.files import write_atomically
 from simulator.network import TankConfig
 from simulator.problem import (
     ProblemConfig,
@@ -166,19 +165,13 @@ class Transitions:
             )
         meta = {**self._meta(), "dataset_sha256": sha}
         target = transitions_path(folder, self.kind)
-        handle, tmp_name = tempfile.mkstemp(prefix=f".{target.name}-", suffix=".tmp", dir=folder)
-        tmp = Path(tmp_name)
-        try:
-            with os.fdopen(handle, "wb") as stream:
-                np.savez(
-                    stream,
-                    meta=np.array(json.dumps(meta)),
-                    **{name: getattr(self, name) for name in _ARRAYS},
-                )
-            os.replace(tmp, target)
-        finally:
-            tmp.unlink(missing_ok=True)
-        return target
+        arrays = {name: getattr(self, name) for name in _ARRAYS}
+
+        def write(tmp: Path) -> None:
+            with tmp.open("wb") as stream:  # a stream: np.savez would add ".npz" to a name
+                np.savez(stream, meta=np.array(json.dumps(meta)), **arrays)
+
+        return write_atomically(target, write)
 
     @classmethod
     def load(

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import copy
 import json
-import os
 import pickle
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields
@@ -26,6 +25,7 @@ from torch.nn.functional import huber_loss, mse_loss
 
 from policies.networks import QNetwork, QNetworkConfig
 from simulator.errors import InputError
+from simulator.files import write_atomically
 
 __all__ = [
     "ARTIFACT_FORMAT",
@@ -444,13 +444,7 @@ class Learner:
             "weights": copy.deepcopy(self.online.state_dict()),
             "meta": meta,
         }
-        target = Path(path)
-        tmp = target.with_name(f".{target.name}.tmp-{os.getpid()}")
-        try:
-            torch.save(payload, tmp)
-            os.replace(tmp, target)
-        finally:
-            tmp.unlink(missing_ok=True)
+        write_atomically(path, lambda tmp: torch.save(payload, tmp))
 
     @classmethod
     def load(cls: type[L], path: str | Path) -> L:
