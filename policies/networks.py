@@ -21,13 +21,13 @@ Q-values are in the reward's units (one reward per one-minute step, discounted).
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import torch
 from torch import Tensor, nn
 
-from simulator.errors import InputError
+from simulator.errors import InputError, known_fields
 from simulator.problem import ProblemConfig
 
 __all__ = ["ACTIVATIONS", "QNetwork", "QNetworkConfig"]
@@ -91,14 +91,7 @@ class QNetworkConfig:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> QNetworkConfig:
         """The configuration written by :meth:`to_dict`; unknown keys are an InputError."""
-        known = {f.name for f in fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise InputError(
-                f"network configuration: unknown keys {', '.join(sorted(unknown))}; "
-                f"known: {', '.join(sorted(known))}"
-            )
-        return cls(**dict(data))
+        return cls(**known_fields(cls, data, "network configuration"))
 
 
 def _check_positive_int(name: str, value: object) -> None:

@@ -30,7 +30,7 @@ action is ``NOP`` and the 24 h windows are shorter at the start.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, TypeAlias
 
 import numpy as np
@@ -38,7 +38,7 @@ import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 
 from simulator.constraints import OperatingLimits
-from simulator.errors import InputError
+from simulator.errors import InputError, known_fields
 from simulator.network import NOP, NetworkConfig, PlantLayout, TankConfig
 
 __all__ = [
@@ -237,11 +237,7 @@ class ProblemConfig:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> ProblemConfig:
         """The configuration written by :meth:`to_dict`."""
-        known = {f.name for f in fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise InputError(f"problem configuration: unknown keys {', '.join(sorted(unknown))}")
-        values: dict[str, Any] = dict(data)
+        values = known_fields(cls, data, "problem configuration")
         for name, value in values.items():
             if isinstance(value, list):
                 values[name] = tuple(value)

@@ -39,14 +39,14 @@ float64 operations in the same order and give the same numbers, bit for bit (tes
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from simulator.constraints import OperatingLimits
-from simulator.errors import InputError
+from simulator.errors import InputError, known_fields
 from simulator.network import TankConfig
 from simulator.problem import ActionContext, StepHistory, as_action_array, as_float_array
 
@@ -160,11 +160,7 @@ class RewardConfig:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> RewardConfig:
         """The configuration written by :meth:`to_dict`."""
-        known = {f.name for f in fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise InputError(f"reward configuration: unknown keys {', '.join(sorted(unknown))}")
-        values: dict[str, Any] = dict(data)
+        values = known_fields(cls, data, "reward configuration")
         if "nop_accumulates" in values:
             values["nop_accumulates"] = tuple(values["nop_accumulates"])
         if "limits" in values:

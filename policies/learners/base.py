@@ -13,7 +13,7 @@ import copy
 import json
 import pickle
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, NamedTuple, Protocol, TypeVar
 
@@ -24,7 +24,7 @@ from torch import Tensor
 from torch.nn.functional import huber_loss, mse_loss
 
 from policies.networks import QNetwork, QNetworkConfig
-from simulator.errors import InputError
+from simulator.errors import InputError, known_fields
 from simulator.files import write_atomically
 
 __all__ = [
@@ -180,14 +180,7 @@ class LearnerConfig:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> LearnerConfig:
         """The configuration written by :meth:`to_dict`; unknown keys are an InputError."""
-        known = {f.name for f in fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise InputError(
-                f"{cls.__name__}: unknown keys {', '.join(sorted(unknown))}; "
-                f"known: {', '.join(sorted(known))}"
-            )
-        values = dict(data)
+        values = known_fields(cls, data, cls.__name__)
         if isinstance(values.get("network"), Mapping):
             values["network"] = QNetworkConfig.from_dict(values["network"])
         return cls(**values)
