@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from simulator.constraints import daily_constraints, days_summary, pumps_on_from_names
+from simulator.dataset import action_indices
 from simulator.generate import GenerateConfig, generate_dataset
 from simulator.hydraulics import HydraulicEngine
 from simulator.network import build_network
@@ -87,8 +88,7 @@ def main() -> None:
         }
 
         engine = HydraulicEngine(build_network(config.network), config.engine)
-        index = {a: i for i, a in enumerate(engine.actions)}
-        actions = np.fromiter((index[p] for p in pumps), dtype=np.int64, count=len(pumps))
+        actions = action_indices(pumps, engine.actions)
         engine.reset(config.initial_level_m)
         t0 = time.perf_counter()
         engine.run(actions, frame["demand_m3h"].to_numpy())

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from simulator.dataset import Dataset
-from simulator.env import EnvConfig, PumpSchedulingVectorEnv
+from simulator.env import DayEpisodes, EnvConfig, PumpSchedulingVectorEnv
 
 __all__ = ["EpisodeFigures", "Policy", "rollout"]
 
@@ -55,9 +55,9 @@ def rollout(
     The raw energy difference from the record is reported, without the stored-water
     correction of the full evaluation.
     """
-    probe = PumpSchedulingVectorEnv(1, dataset, config)
-    chosen = list(range(len(probe.episodes))) if days is None else list(days)
-    probe.close()
+    if days is None:
+        days = range(len(DayEpisodes(dataset.frame, config.split, config.problem)))
+    chosen = list(days)
     env = PumpSchedulingVectorEnv(len(chosen), dataset, config)
     obs, infos = env.reset(options={"days": chosen})
     recorded = float(

@@ -55,6 +55,7 @@ __all__ = [
     "MANIFEST_FILE",
     "SPLITS",
     "Dataset",
+    "action_indices",
     "read_dataset",
     "split_by_year",
     "validate_frame",
@@ -99,6 +100,19 @@ class Dataset:
     def sha256(self) -> str:
         """Hash of the Parquet file (empty for a set that was never written)."""
         return str(self.manifest.get("sha256", ""))
+
+
+def action_indices(pump: pd.Series | Sequence[str], actions: Sequence[str]) -> np.ndarray:
+    """The action index (0 = ``actions[0]`` = NOP …) of each name of a ``pump`` column."""
+    codes = pd.Categorical(np.asarray(pump, dtype=object), categories=list(actions)).codes
+    unknown = codes < 0
+    if unknown.any():
+        k = int(np.argmax(unknown))
+        raise InputError(
+            f"row {k}: unknown pump {np.asarray(pump, dtype=object)[k]!r}; expected one of "
+            f"{', '.join(actions)}"
+        )
+    return codes.astype(np.int64)
 
 
 def split_by_year(timestamps: pd.DatetimeIndex | pd.Series, start: pd.Timestamp) -> np.ndarray:

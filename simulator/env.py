@@ -28,8 +28,8 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from numpy.typing import NDArray
 
-from simulator.constraints import step_flags
-from simulator.dataset import SPLITS, Dataset, read_dataset
+from simulator.constraints import pumps_on_from_actions, step_flags
+from simulator.dataset import SPLITS, Dataset, action_indices, read_dataset
 from simulator.errors import InputError
 from simulator.hydraulics import EngineConfig, HydraulicEngine
 from simulator.network import NetworkConfig, build_network
@@ -108,15 +108,12 @@ class DayEpisodes:
         if not complete:
             where = f"split {split!r}" if split is not None else "the data"
             raise InputError(f"no complete operating day of {per_day} steps in {where}")
-        actions = {name: i for i, name in enumerate(config.actions)}
         self.config = config
         self.starts = np.asarray(complete, dtype=np.int64)
         self.dates = [times[k] for k in complete]
         self._demand = frame["demand_m3h"].to_numpy(dtype=float)
         self._level = frame["tank_level_m"].to_numpy(dtype=float)
-        self._action = np.fromiter(
-            (actions[p] for p in frame["pump"].astype(str)), dtype=np.int64, count=len(frame)
-        )
+        self._action = action_indices(frame["pump"], config.actions)
 
     def __len__(self) -> int:
         return len(self.starts)
@@ -256,19 +253,14 @@ class _Episode:
         }
 
 
-def _on(actions: NDArray[np.int64], n_pumps: int) -> NDArray[np.bool_]:
-    result: NDArray[np.bool_] = actions[:, None] == np.arange(1, n_pumps + 1)[None, :]
-    return result
-
-
 def _count(episodes: Sequence[_Episode], actions: NDArray[np.int64]) -> None:
     """Constraint counts of the step just run by ``episodes`` (one batched flag call)."""
     first = episodes[0]
     previous = np.array([e.previous for e in episodes], dtype=np.int64)
     flags = step_flags(
         np.array([e.start_level for e in episodes]),
-        _on(actions, first.n_pumps),
-        _on(previous, first.n_pumps),
+        pumps_on_from_actions(actions, first.n_pumps),
+        pumps_on_from_actions(previous, first.n_pumps),
         first.max_level_m,
         first.config.problem.limits,
         level_end_m=np.array([e.level for e in episodes]),

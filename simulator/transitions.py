@@ -34,7 +34,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 
-from simulator.dataset import MANIFEST_FILE, SPLITS, Dataset, validate_frame
+from simulator.dataset import MANIFEST_FILE, SPLITS, Dataset, action_indices, validate_frame
 from simulator.errors import InputError
 from simulator.files import write_atomically
 from simulator.network import TankConfig
@@ -304,7 +304,7 @@ def build_transitions(
     demand = frame["demand_m3h"].to_numpy(dtype=np.float64)
     flow = frame["flow_m3h"].to_numpy(dtype=np.float64)
     power = frame["power_kw"].to_numpy(dtype=np.float64)
-    action = pd.Categorical(frame["pump"], categories=list(problem.actions)).codes.astype(np.int64)
+    action = action_indices(frame["pump"], problem.actions)
     split = pd.Categorical(frame["split"], categories=list(SPLITS)).codes.astype(np.int8)
 
     history = step_history(times, level, action, problem)
