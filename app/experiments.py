@@ -83,6 +83,8 @@ LEARNING_CURVES = "learning_curves.png"
 STUDY_JSON, STUDY_MD = "study.json", "study.md"
 EXPERIMENT_JSON, EXPERIMENT_MD = "experiment.json", "experiment.md"
 REPORT_DIR = "report"
+#: Where the grid's SIMIL + REM runs share the k-NN policy's collected transitions.
+CACHE_DIR = "cache"
 
 
 # ---------------------------------------------------------------------- aggregates
@@ -657,7 +659,10 @@ def _experiment_paper(args: argparse.Namespace) -> None:
     # the optimum first (its task is the longest), the record last (the quickest)
     baselines = [] if args.no_optimum else [OPTIMUM]
     tasks = [Task(str(data), str(out / "baselines" / b), spec, baseline=b) for b in baselines]
-    tasks += [Task(str(data), str(out / "runs" / r.name), spec, run=r) for r in runs]
+    cache = str(out / CACHE_DIR)
+    tasks += [
+        Task(str(data), str(out / "runs" / r.name), spec, run=r, cache_dir=cache) for r in runs
+    ]
     tasks.append(Task(str(data), str(out / "baselines" / RECORDED), spec, baseline=RECORDED))
     done = {d.name: d for d in execute(
         tasks, workers=args.workers, ray_address=args.ray, description="experiment paper"

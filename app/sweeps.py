@@ -184,7 +184,9 @@ class Task:
     """One unit of a sweep: a training run or a baseline, and where it writes.
 
     Exactly one of ``run`` and ``baseline`` (one of :data:`BASELINES`) is given.
-    ``directory`` is the run (or baseline) directory.
+    ``directory`` is the run (or baseline) directory; ``cache_dir`` the directory where the
+    grid's ``simil-rem`` runs share the k-NN policy's collected transitions (None: each
+    run collects its own).
     """
 
     data_dir: str
@@ -192,6 +194,7 @@ class Task:
     spec: EvalSpec
     run: Run | None = None
     baseline: str | None = None
+    cache_dir: str | None = None
 
     def __post_init__(self) -> None:
         if (self.run is None) == (self.baseline is None):
@@ -304,7 +307,7 @@ def _ensure_trained(task: Task, dataset: Dataset) -> dict[str, Any]:
         shutil.rmtree(folder)  # killed before its first checkpoint: start it again
         status = "restarted"
     t0 = time.perf_counter()
-    result = train(task.data_dir, folder, config, resume=resume)
+    result = train(task.data_dir, folder, config, resume=resume, cache_dir=task.cache_dir)
     info = {
         "status": status,
         "resumed_from_step": from_step,

@@ -68,7 +68,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -918,6 +918,12 @@ class SimilRollouts:
             },
         }
 
+    def with_rho(self, rho: float) -> SimilRollouts:
+        """The same transitions with the bonus weighted by ``rho`` instead:
+        :math:`r' = r + ρ\\,η(s_{t+1})` recomputed from the stored r and η."""
+        reward = augment_rewards(self.env_reward, self.eta, rho)
+        return replace(self, transitions=replace(self.transitions, reward=reward), rho=float(rho))
+
     def save(self, path: str | Path, meta: Mapping[str, Any] | None = None) -> Path:
         """Write one ``.npz`` (plain arrays, JSON header), atomically."""
         t = self.transitions
@@ -1037,8 +1043,10 @@ def collect_transitions(
         eta_rows[start : start + eta_chunk] = policy.density.eta(phi[start : start + eta_chunk])
         if progress is not None:
             progress(min(start + eta_chunk, n), n)
-    eta_next = eta_rows[upcoming[:, -1]]
-    env_reward = rewards.reshape(n)
+    # r and η are kept as float32 and r' is computed from those, so that
+    # SimilRollouts.with_rho gives bit for bit what collecting with that ρ gives
+    eta_next = eta_rows[upcoming[:, -1]].astype(np.float32)
+    env_reward = rewards.reshape(n).astype(np.float32)
     split = SPLITS.index(env_config.split) if env_config.split is not None else 0
     transitions = Transitions(
         kind=kind,
@@ -1055,8 +1063,5 @@ def collect_transitions(
         dataset_sha256=dataset.sha256,
     )
     return SimilRollouts(
-        transitions=transitions,
-        env_reward=env_reward.astype(np.float32),
-        eta=eta_next.astype(np.float32),
-        rho=float(rho),
+        transitions=transitions, env_reward=env_reward, eta=eta_next, rho=float(rho)
     )

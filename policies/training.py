@@ -53,6 +53,7 @@ progress as ``logging`` records of the logger ``policies.training`` (attributes
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
@@ -78,6 +79,7 @@ from policies.learners.imitation import (
 from policies.replay import REPLAYS, make_replay, replay_options
 from policies.simil import (
     DEFAULT_K_CANDIDATES,
+    SIMIL_VERSION,
     Demonstrations,
     SimilConfig,
     SimilPolicy,
@@ -325,8 +327,61 @@ def _setup_topr(config: TrainConfig, transitions: Transitions, out: Path, resume
     return _Setup(selected, learner, notes, notes)
 
 
+def simil_cache_path(
+    cache_dir: str | Path, dataset: Dataset, transitions: Transitions, k: int, subsample: int
+) -> Path:
+    """Where the k-NN policy's collected transitions for this data set, reward, k and
+    demonstration interval are cached in ``cache_dir`` (before the bonus: any ρ re-weights
+    them, :meth:`~policies.simil.SimilRollouts.with_rho`). The name holds a hash of all of
+    it, so a cache directory can be shared by every run of a grid."""
+    key = {
+        "dataset_sha256": dataset.sha256,
+        "kind": transitions.kind,
+        "problem": transitions.problem_config.to_dict(),
+        "rewards": transitions.reward_config.to_dict(),
+        "k": k,
+        "subsample": subsample,
+        "simil_version": SIMIL_VERSION,
+    }
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:20]
+    return Path(cache_dir) / f"simil-{transitions.kind}-k{k}-{digest}.npz"
+
+
+def _collect(
+    policy: SimilPolicy,
+    dataset: Dataset,
+    transitions: Transitions,
+    env_config: EnvConfig,
+    config: TrainConfig,
+    cache_dir: str | Path | None,
+) -> SimilRollouts:
+    """π_kNN's transitions with the bonus ρ·η, read from ``cache_dir`` when a run of the
+    same data set, reward, k and interval collected them already (the collection does not
+    depend on the seed or on ρ), else collected and, with ``cache_dir``, cached."""
+    cache = None
+    if cache_dir is not None:
+        cache = simil_cache_path(cache_dir, dataset, transitions, policy.k, config.subsample)
+        if cache.is_file():
+            cached, _ = SimilRollouts.load(cache)
+            if cached.transitions.dataset_sha256 == dataset.sha256:
+                _log.info("SIMIL transitions read from %s", cache)
+                return cached.with_rho(config.rho)
+    rollouts = collect_transitions(
+        policy, dataset, env_config, rho=config.rho, progress=_phase("collect")
+    )
+    if cache is not None:
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        rollouts.save(cache, {"k": policy.k, "subsample": config.subsample})
+    return rollouts
+
+
 def _setup_simil(
-    config: TrainConfig, dataset: Dataset, transitions: Transitions, out: Path, resume: bool
+    config: TrainConfig,
+    dataset: Dataset,
+    transitions: Transitions,
+    out: Path,
+    resume: bool,
+    cache_dir: str | Path | None = None,
 ) -> _Setup:
     env_config = EnvConfig(
         reward=config.reward,
@@ -360,9 +415,7 @@ def _setup_simil(
             meta={"dataset_sha256": dataset.sha256, "k_selection": selection},
         )  # fmt: skip
         policy.save(policy_path)
-        rollouts = collect_transitions(
-            policy, dataset, env_config, rho=config.rho, progress=_phase("collect")
-        )
+        rollouts = _collect(policy, dataset, transitions, env_config, config, cache_dir)
         rollouts.save(rollouts_path, {"k": k, "subsample": config.subsample})
         if not resume:
             _append(out / METRICS, {"kind": "collect", "step": 0, **rollouts.summary()})
@@ -380,10 +433,15 @@ def _setup_simil(
 
 
 def _setup(
-    config: TrainConfig, dataset: Dataset, transitions: Transitions, out: Path, resume: bool
+    config: TrainConfig,
+    dataset: Dataset,
+    transitions: Transitions,
+    out: Path,
+    resume: bool,
+    cache_dir: str | Path | None,
 ) -> _Setup:
     if config.algo == SIMIL_REM:
-        return _setup_simil(config, dataset, transitions, out, resume)
+        return _setup_simil(config, dataset, transitions, out, resume, cache_dir)
     if config.algo == "fbc":
         return _setup_fbc(config, transitions)
     if config.algo == "topr":
@@ -397,11 +455,13 @@ def train(
     config: TrainConfig,
     resume: bool = False,
     progress: Callable[[int, dict[str, float]], object] | None = None,
+    cache_dir: str | Path | None = None,
 ) -> TrainResult:
     """Run (or, with ``resume``, continue) the training of ``config`` on the set in ``data_dir``.
 
     ``progress`` is called after every update with the number of updates done and the
-    latest figures (loss, Q-value).
+    latest figures (loss, Q-value). ``cache_dir``: where ``simil-rem`` runs share the k-NN
+    policy's collected transitions (:func:`simil_cache_path`); None collects every time.
     """
     dataset = read_dataset(data_dir)
     out = Path(out_dir)
@@ -427,7 +487,7 @@ def train(
     torch.set_num_threads(1)
     t_prepare = time.perf_counter()
     transitions = _transitions(dataset, config.reward)
-    setup = _setup(config, dataset, transitions, out, resume)
+    setup = _setup(config, dataset, transitions, out, resume, cache_dir)
     notes = {**setup.notes, "prepare_seconds": time.perf_counter() - t_prepare}
     # PER's β anneals from 0.4 to 1 over the whole run; N-step returns discount by γ.
     wanted = {"beta_steps": config.steps, "gamma": setup.learner.config.gamma}

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pandas as pd
@@ -358,6 +359,39 @@ def test_simil_rem_trains_only_on_knn_actions_and_resumes_exactly(
     for key, tensor in whole["weights"].items():
         assert torch.equal(tensor, resumed["weights"][key]), key
     assert (tmp_path / "broken" / "metrics.jsonl").read_text().splitlines() == lines
+
+
+def test_grid_runs_share_one_collection_reweighted_by_their_rho(
+    small_set, tmp_path, monkeypatch
+) -> None:
+    import policies.training as training
+
+    calls: list[float] = []
+    collect = training.collect_transitions
+
+    def counting(*args, **kwargs):
+        calls.append(kwargs["rho"])
+        return collect(*args, **kwargs)
+
+    monkeypatch.setattr(training, "collect_transitions", counting)
+    base = TrainConfig(algo="simil-rem", k=3, subsample=30, steps=3, eval_days=0)
+    cache = tmp_path / "cache"
+    train(small_set, tmp_path / "a", replace(base, rho=1.0, seed=0), cache_dir=cache)
+    train(small_set, tmp_path / "b", replace(base, rho=5.0, seed=1), cache_dir=cache)
+    train(small_set, tmp_path / "c", replace(base, rho=5.0, seed=1))  # no cache: collects
+    assert calls == [1.0, 5.0] and len(list(cache.glob("simil-pi1-k3-*.npz"))) == 1
+    # the reweighted cache is bit for bit the collection with that ρ
+    cached, _ = SimilRollouts.load(tmp_path / "b" / "simil-transitions.npz")
+    fresh, _ = SimilRollouts.load(tmp_path / "c" / "simil-transitions.npz")
+    assert cached.rho == fresh.rho == 5.0
+    np.testing.assert_array_equal(cached.transitions.reward, fresh.transitions.reward)
+    np.testing.assert_array_equal(cached.transitions.action, fresh.transitions.action)
+    b = torch.load(tmp_path / "b" / "policy.pt", weights_only=True)["weights"]
+    c = torch.load(tmp_path / "c" / "policy.pt", weights_only=True)["weights"]
+    assert all(torch.equal(b[key], c[key]) for key in b)
+    # Π2 is another collection, in its own file
+    train(small_set, tmp_path / "d", replace(base, reward="pi2"), cache_dir=cache)
+    assert len(calls) == 3 and len(list(cache.glob("simil-pi2-k3-*.npz"))) == 1
 
 
 def test_the_simil_rem_command_chooses_k_and_prints_the_table(small_set, tmp_path, capsys) -> None:
