@@ -67,6 +67,9 @@ DEFAULT_LEVEL_STEP_M = 0.1
 #: level EPANET closes the links filling the tank (flow 0), which is overflow, not a pump
 #: characteristic.
 _EDGE_M = 1e-3
+#: Trajectories up to which :meth:`PumpModel.integrate` steps in Python floats: about
+#: 1 µs per trajectory and step against numpy's ~15 µs per step of any small batch.
+_SCALAR_TRAJECTORIES = 12
 _FORMAT = "pumpsched-pump-model"
 _FORMAT_VERSION = 1
 
@@ -250,6 +253,9 @@ class PumpModel:
             level.shape, demand.shape[:-1], acts.shape[:-1] if per_step else acts.shape
         )
         scale = self.step_seconds / (3600.0 * self.tank_area_m2)
+        few = math.prod(shape) <= _SCALAR_TRAJECTORIES
+        if few and np.isfinite(level).all() and np.isfinite(demand).all():
+            return self._integrate_scalar(level, acts, demand, shape, per_step, scale)
         levels = np.empty((*shape, steps + 1))
         power = np.empty((*shape, steps))
         h = np.broadcast_to(level, shape).astype(np.float64)
@@ -261,6 +267,59 @@ class PumpModel:
             levels[..., t + 1] = h
             power[..., t] = p
         return levels, power
+
+    def _integrate_scalar(
+        self,
+        level: NDArray[np.float64],
+        acts: NDArray[np.int64],
+        demand: NDArray[np.float64],
+        shape: tuple[int, ...],
+        per_step: bool,
+        scale: float,
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """:meth:`integrate` for a few trajectories, in Python floats: the same operations
+        in the same order (IEEE doubles, so the same bits) without numpy's per-call cost,
+        which dominates a look-ahead of one plant state (the shield's, the service's)."""
+        steps = demand.shape[-1]
+        count = math.prod(shape)
+        starts = np.broadcast_to(level, shape).reshape(count).tolist()
+        demands = np.broadcast_to(demand, (*shape, steps)).reshape(count, steps).tolist()
+        act_shape = (*shape, steps) if per_step else (*shape, 1)
+        actions = np.broadcast_to(acts[..., None] if not per_step else acts, act_shape)
+        rows_of = actions.reshape(count, -1).tolist()
+        n = len(self.level_m)
+        flows, powers = self.flow_m3h.tolist(), self.power_kw.tolist()
+        start, step, top, last = self._start, self._step, n - 1.0, n - 2
+        low, high = self.min_level_m, self.max_level_m
+        levels = np.empty((count, steps + 1))
+        power = np.empty((count, steps))
+        for row in range(count):
+            h, wanted, acting = starts[row], demands[row], rows_of[row]
+            flow_row, power_row = flows[acting[0]], powers[acting[0]]
+            path, drawn = [h], []
+            for t in range(steps):
+                if per_step:
+                    flow_row, power_row = flows[acting[t]], powers[acting[t]]
+                pos = (h - start) / step
+                if pos < 0.0:
+                    pos = 0.0
+                elif pos > top:
+                    pos = top
+                left = int(pos)
+                if left > last:
+                    left = last
+                weight = pos - left
+                f0, p0 = flow_row[left], power_row[left]
+                drawn.append(p0 + weight * (power_row[left + 1] - p0))
+                h += (f0 + weight * (flow_row[left + 1] - f0) - wanted[t]) * scale
+                if h < low:
+                    h = low
+                elif h > high:
+                    h = high
+                path.append(h)
+            levels[row] = path
+            power[row] = drawn
+        return levels.reshape(*shape, steps + 1), power.reshape(*shape, steps)
 
     # ------------------------------------------------------------------ files
     def save(self, path: str | Path) -> Path:

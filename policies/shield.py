@@ -218,19 +218,12 @@ def _outlook(
     return _Outlook(low, high, low >= low_limit, high <= high_limit, margin, power)
 
 
-def _empty_outlook(n: int) -> _Outlook:
-    """An outlook of no episode: ``(0, n)`` arrays."""
-    real, flag = np.empty((0, n)), np.empty((0, n), dtype=bool)
-    return _Outlook(real, real, flag, flag, real, real)
-
-
 def _merged(
-    proposed: NDArray[np.int64], alone: _Outlook, rows: NDArray[np.intp], full: _Outlook, n: int
+    batch: int, n: int, parts: Sequence[tuple[NDArray[np.intp], NDArray[np.int64], _Outlook]]
 ) -> _Outlook:
-    """``(B, A)`` outlook: every action for ``rows`` (``full``), else the proposed one only
-    (``alone``, ``(B, 1)``); the other entries count as unsafe and are never chosen."""
-    batch = len(proposed)
-    everyone = np.arange(batch)
+    """``(B, A)`` outlook from ``parts``: each gives the episodes ``rows`` (R,), the actions
+    ``candidates`` (R, C) and their outlook (R, C). Entries no part gives count as unsafe
+    and are never chosen."""
     arrays = []
     for name, fill in (
         ("low_m", np.nan),
@@ -240,10 +233,10 @@ def _merged(
         ("margin_m", -np.inf),
         ("power_kw", np.inf),
     ):
-        part = getattr(alone, name)
-        table = np.full((batch, n), fill, dtype=part.dtype)
-        table[everyone, proposed] = part[:, 0]
-        table[rows] = getattr(full, name)
+        dtype = getattr(parts[0][2], name).dtype
+        table = np.full((batch, n), fill, dtype=dtype)
+        for rows, candidates, outlook in parts:
+            table[rows[:, None], candidates] = getattr(outlook, name)
         arrays.append(table)
     return _Outlook(*arrays)
 
@@ -557,14 +550,33 @@ class SafetyShield:
     ) -> NDArray[np.int64]:
         config, model = self.config, self.model
         fresh = _fresh(model, self._used, previous)
-        # the proposed action first; every action only where a substitute may be needed
+        # The proposed action first; a latch's own action (the rescue pump, NOP for a stop)
+        # where one holds; every action only where a substitute may be needed (most of
+        # the time none is: the rest of the table is never read).
+        n, batch = model.n_actions, len(proposed)
+        everyone = np.arange(batch)
         alone = _outlook(model, level, demand_ahead, fresh, config, proposed[:, None])
-        need = np.flatnonzero(~(alone.low_ok[:, 0] & alone.high_ok[:, 0]) | (self._latch != _FREE))
-        if len(need):
-            full = _outlook(model, level[need], demand_ahead[need], fresh[need], config)
-        else:  # every proposal safe and no latch: nothing to compare (half the work saved)
-            full = _empty_outlook(model.n_actions)
-        outlook = _merged(proposed, alone, need, full, model.n_actions)
+        parts = [(everyone, proposed[:, None], alone)]
+        unsafe_proposal = ~(alone.low_ok[:, 0] & alone.high_ok[:, 0])
+        latched = np.flatnonzero((self._latch != _FREE) & ~unsafe_proposal)
+        need = unsafe_proposal
+        if len(latched):
+            own = np.where(self._latch[latched] == _RESCUE, self._latch_pump[latched], 0)
+            held = _outlook(
+                model, level[latched], demand_ahead[latched], fresh[latched], config, own[:, None]
+            )
+            parts.append((latched, own[:, None], held))
+            rescue_unsafe = (self._latch[latched] == _RESCUE) & ~(held.low_ok & held.high_ok)[:, 0]
+            need = need.copy()
+            need[latched[rescue_unsafe]] = True
+        rows_full = np.flatnonzero(need)
+        if len(rows_full):
+            full = _outlook(
+                model, level[rows_full], demand_ahead[rows_full], fresh[rows_full], config
+            )
+            every = np.broadcast_to(np.arange(n), (len(rows_full), n))
+            parts.append((rows_full, every, full))
+        outlook = _merged(batch, n, parts)
         safe = outlook.safe
         applied = proposed.copy()
         rows = np.arange(len(proposed))

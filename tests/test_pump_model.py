@@ -71,6 +71,32 @@ def test_integrate_broadcasts_levels_actions_and_demand(model):
     assert (power[:, 0] == 0).all()
 
 
+@pytest.mark.parametrize(
+    ("levels", "actions", "steps", "per_step"),
+    [
+        ([[[4.2]]], [[[2]]], 45, False),  # one look-ahead trajectory
+        ([[[0.1]], [[9.95]]], [[[0, 1, 2, 3, 4]]], 40, False),  # 2 × 5: both ends of the tank
+        ([3.0, 9.9], None, 30, True),  # an action per step
+    ],
+)
+def test_few_trajectories_step_in_floats_to_the_same_bits(
+    model, monkeypatch, levels, actions, steps, per_step
+):
+    import policies.pump_model as pump_module
+
+    rng = np.random.default_rng(5)
+    level = np.asarray(levels, dtype=float)
+    acts = rng.integers(0, 5, (2, steps)) if actions is None else np.asarray(actions)
+    demand = rng.uniform(0.0, 3000.0, (*level.shape[:-1], 1, steps) if not per_step else (2, steps))
+    fast = model.integrate(level, acts, demand, per_step=per_step)
+    monkeypatch.setattr(pump_module, "_SCALAR_TRAJECTORIES", 0)  # numpy's vector steps
+    slow = model.integrate(level, acts, demand, per_step=per_step)
+    for a, b in zip(fast, slow, strict=True):
+        assert a.shape == b.shape
+        np.testing.assert_array_equal(a, b)
+    assert fast[0].min() >= model.min_level_m and fast[0].max() <= model.max_level_m
+
+
 def test_specific_energy_and_the_cheapest_refill(model):
     e = model.specific_energy_kwh_m3(np.array([3.0, 5.0, 7.0]))
     np.testing.assert_allclose(e[1], [0.173, 0.179, 0.185], atol=1e-3)  # NP2, problem.md
