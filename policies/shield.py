@@ -412,9 +412,10 @@ class SafetyShield:
     model
         The tabulated pump model (default: the reference network's, cached).
     config
-        The shield's settings.
+        The shield's settings (default: :class:`ShieldConfig` with ``problem``'s limits).
     problem
-        The observation layout and normalisation bounds the policy is run with.
+        The observation layout, normalisation bounds and operating limits the policy is
+        run with.
     demand_m3h
         Optional ``(B, steps)`` demand of each episode's day (m³/h; e.g.
         :func:`recorded_demand`): the window then uses the demand ahead instead of
@@ -439,8 +440,9 @@ class SafetyShield:
     ) -> None:
         self.policy = policy
         self.model = model or pump_model()
-        self.config = config or ShieldConfig()
         self.problem = problem or ProblemConfig()
+        # without settings of its own, the shield keeps the limits the policy is judged by
+        self.config = config or ShieldConfig(limits=self.problem.limits)
         names = self.problem.feature_names
         if self.problem.actions != self.model.actions:
             raise InputError(

@@ -8,8 +8,10 @@ from policies.evaluation import EvalConfig, evaluate, rollout
 from policies.optimum import optimum_days, schedule_policy
 from policies.pump_model import PlantState, pump_model
 from policies.shield import SafetyShield, ShieldConfig, recorded_demand, shield_verdict
+from simulator.constraints import OperatingLimits
 from simulator.env import EnvConfig
 from simulator.errors import InputError
+from simulator.problem import ProblemConfig
 
 DAYS = [0, 12, 26]
 CONFIG = EnvConfig(split="train")
@@ -152,6 +154,15 @@ def test_evaluate_hands_the_shield_the_days_demand(generated, nop_recorded):
     np.testing.assert_array_equal(shield.interventions, (result.actions != 0).sum(axis=1))
     _, _, applied = nop_recorded  # the same decisions as with the recorded demand given
     np.testing.assert_array_equal(result.actions, applied.T)
+
+
+def test_without_settings_it_keeps_the_problems_own_limits(generated):
+    stricter = ProblemConfig(limits=OperatingLimits(safety_level_m=4.0))
+    shield = SafetyShield(always(0), problem=stricter)
+    assert shield.config.limits.safety_level_m == 4.0
+    result = evaluate(shield, generated, EvalConfig(split="train"), [0])
+    # the window keeps 4 m + the 5 cm margin, so the level never falls below 4 m
+    assert result.levels_m.min() >= 4.0 and shield.total_interventions > 0
 
 
 def test_the_shield_stops_an_always_pumping_policy_before_overflow(generated):
