@@ -272,7 +272,7 @@ def evaluate(
     n_actions = env_config.problem.n_actions
 
     t0 = time.perf_counter()
-    env = PumpSchedulingVectorEnv(len(chosen), dataset, env_config)
+    env = PumpSchedulingVectorEnv(len(chosen), dataset, env_config, episodes)
     obs, infos = env.reset(options={"days": chosen})
     if isinstance(policy, str):
         schedule = env.recorded_actions()

@@ -1014,7 +1014,7 @@ def collect_transitions(
     rows = np.empty((b, steps, width), dtype=np.float32)
     actions = np.empty((b, steps), dtype=np.int64)
     rewards = np.empty((b, steps), dtype=np.float64)
-    env = PumpSchedulingVectorEnv(len(chosen), dataset, env_config)
+    env = PumpSchedulingVectorEnv(len(chosen), dataset, env_config, episodes)
     try:
         obs, _ = env.reset(options={"days": chosen})
         for t in range(steps):

@@ -109,6 +109,7 @@ class DayEpisodes:
             where = f"split {split!r}" if split is not None else "the data"
             raise InputError(f"no complete operating day of {per_day} steps in {where}")
         self.config = config
+        self.split = split
         self.starts = np.asarray(complete, dtype=np.int64)
         self.dates = [times[k] for k in complete]
         self._demand = frame["demand_m3h"].to_numpy(dtype=float)
@@ -383,21 +384,31 @@ class PumpSchedulingVectorEnv(VectorEnv[NDArray[np.float32], NDArray[np.int64], 
     them all to new days (Gymnasium's next-step autoreset). ``reset(options={"days":
     [...]})`` chooses the days (indices or dates, one per episode), e.g. every day of the
     evaluation year for a year-long evaluation in one pass. ``infos`` holds the per-episode
-    figures of :class:`PumpSchedulingEnv` as arrays.
+    figures of :class:`PumpSchedulingEnv` as arrays. ``episodes``: the
+    :class:`DayEpisodes` of ``dataset`` for the config's split and problem, when the
+    caller has built them already (they are not built twice).
     """
 
     metadata: dict[str, Any] = {"autoreset_mode": AutoresetMode.NEXT_STEP}  # noqa: RUF012
 
     def __init__(
-        self, num_envs: int, dataset: DataSource = None, config: EnvConfig | None = None
+        self,
+        num_envs: int,
+        dataset: DataSource = None,
+        config: EnvConfig | None = None,
+        episodes: DayEpisodes | None = None,
     ) -> None:
         if num_envs < 1:
             raise InputError(f"num_envs {num_envs}: give at least one episode")
         self.config = config or EnvConfig()
         self.num_envs = num_envs
-        self.episodes = DayEpisodes(
-            _frame_of(dataset, self.config), self.config.split, self.config.problem
-        )
+        if episodes is None:
+            episodes = DayEpisodes(
+                _frame_of(dataset, self.config), self.config.split, self.config.problem
+            )
+        elif episodes.split != self.config.split or episodes.config != self.config.problem:
+            raise InputError("episodes: made for another split or problem than the config's")
+        self.episodes = episodes
         self.single_observation_space, self.single_action_space = _spaces(self.config)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)

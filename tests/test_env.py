@@ -7,9 +7,16 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from simulator.constraints import daily_constraints, pumps_on_from_actions
-from simulator.env import ENV_ID, EnvConfig, PumpSchedulingEnv, PumpSchedulingVectorEnv
+from simulator.env import (
+    ENV_ID,
+    DayEpisodes,
+    EnvConfig,
+    PumpSchedulingEnv,
+    PumpSchedulingVectorEnv,
+)
 from simulator.errors import InputError
 from simulator.generate import GenerateConfig, SensorNoiseConfig, generate_operation
+from simulator.problem import ProblemConfig
 from simulator.transitions import build_transitions
 
 QUIET = SensorNoiseConfig(level_std_m=0.0, flow_relative_std=0.0, demand_relative_std=0.0)
@@ -116,6 +123,11 @@ def test_bad_requests_are_refused(generated):
         PumpSchedulingEnv(generated, EnvConfig(split="eval"))
     with pytest.raises(InputError, match="2 days for 3 episodes"):
         PumpSchedulingVectorEnv(3, generated).reset(options={"days": [0, 1]})
+    train_days = DayEpisodes(generated.frame, "train", ProblemConfig())
+    with pytest.raises(InputError, match="another split or problem"):
+        PumpSchedulingVectorEnv(1, generated, EnvConfig(split=None), train_days)
+    shared = PumpSchedulingVectorEnv(1, generated, EnvConfig(split="train"), train_days)
+    assert shared.episodes is train_days
 
 
 def test_info_carries_both_returns_the_water_pumped_and_the_action_steps(quiet_days):
