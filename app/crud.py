@@ -37,12 +37,14 @@ __all__ = [
     "get_report",
     "get_schedule",
     "get_training_run",
+    "list_api_keys",
     "list_datasets",
     "list_policies",
     "list_reports",
     "list_schedules",
     "list_training_runs",
     "new_id",
+    "revoke_api_key",
 ]
 
 M = TypeVar("M", bound=Base)
@@ -108,6 +110,55 @@ def count_api_keys(session: Session) -> int:
         session.scalar(select(func.count()).select_from(ApiKey).where(ApiKey.revoked_at.is_(None)))
         or 0
     )
+
+
+def list_api_keys(session: Session, limit: int, offset: int) -> tuple[list[ApiKey], int]:
+    """A page of API keys (revoked ones too), newest first, and their total."""
+    return _page(session, ApiKey, limit, offset)
+
+
+def revoke_api_key(session: Session, ident: int) -> ApiKey:
+    """Revoke the key ``ident``: from the commit on, :func:`find_api_key` no longer finds
+    it, so every route answers it 401. A revoked key stays revoked (also when it is still
+    in ``PUMPSCHED_API_KEYS``: a stored key is never added again).
+
+    Raises :class:`NotFoundError` for an unknown key and :class:`ConflictError` for a key
+    revoked already (not idempotent: its first revocation time stays) or for the last
+    active admin key, which would leave nobody to manage keys, training and data sets.
+    """
+    # The active admin keys first, locked in id order (PostgreSQL; a SQLite transaction
+    # holds the write lock from its start): two admins revoking each other's keys at the
+    # same time cannot both see the other's key still active.
+    admins = list(
+        session.scalars(
+            select(ApiKey.id)
+            .where(ApiKey.role == "admin", ApiKey.revoked_at.is_(None))
+            .order_by(ApiKey.id)
+            .with_for_update()
+        )
+    )
+    row = session.scalar(
+        select(ApiKey)
+        .where(ApiKey.id == ident)
+        .with_for_update()
+        .execution_options(populate_existing=True)
+    )
+    if row is None:
+        raise NotFoundError(f"API key {ident} not found")
+    if row.revoked_at is not None:
+        raise ConflictError(
+            f"API key {ident} was revoked already, at {row.revoked_at:%Y-%m-%d %H:%M:%S} UTC; "
+            "a revoked key stays revoked"
+        )
+    if row.role == "admin" and admins == [row.id]:
+        raise ConflictError(
+            f"API key {ident} is the last active admin key: revoking it would leave nobody "
+            "able to manage keys, training and data sets; create another admin key first "
+            "(POST /v1/api-keys or pumpsched apikey create --role admin)"
+        )
+    row.revoked_at = utcnow()
+    session.flush()
+    return row
 
 
 # --------------------------------------------------------------------------- data sets

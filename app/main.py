@@ -39,8 +39,8 @@ operation data sets of the water works.
 
 Authenticate with an API key: `Authorization: Bearer <key>` (`pumpsched apikey create --role
 read|operate|admin`). Roles: `read` lists and reads, `operate` also asks for recommendations
-and schedules, `admin` also trains, queues reports and uploads data sets. `/healthz` and
-`/metrics` need no key.
+and schedules, `admin` also trains, queues reports, uploads data sets and manages the API
+keys. `/healthz` and `/metrics` need no key.
 
 Errors are JSON: `{"detail": "…"}`, or for 422 a list of `{"loc": [...], "msg": "…"}` whose
 `loc` names the field at fault."""

@@ -12,16 +12,21 @@ from typing import Any, Generic, Literal, TypeVar, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from app.models import JOB_STATES, DataSet, Policy, TrainingRun
+from app.models import JOB_STATES, ApiKey, DataSet, Policy, TrainingRun
+from app.security import ROLES
 from policies.replay import REPLAYS
 from policies.training import TRAIN_ALGORITHMS, TrainConfig
 from simulator.rewards import REWARD_KINDS
 
 __all__ = [
+    "MAX_KEY_NAME",
     "MAX_PAGE",
     "MAX_STEPS",
     "OPTION_FIELDS",
     "RUN_FIELDS",
+    "ApiKeyCreate",
+    "ApiKeyCreated",
+    "ApiKeyOut",
     "ArtifactOut",
     "DataSetOut",
     "ErrorOut",
@@ -324,3 +329,67 @@ class TrainingRunOut(BaseModel):
             finished_at=row.finished_at, log=row.log.splitlines(), result=row.result,
             error=row.error, policy_id=row.policy.id if row.policy is not None else None,
         )  # fmt: skip
+
+
+# --------------------------------------------------------------------------- API keys
+#: Longest label of an API key (the ``api_keys.name`` column).
+MAX_KEY_NAME = 100
+
+
+class ApiKeyCreate(BaseModel):
+    """``POST /v1/api-keys``: a new random key of a role."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    role: str = Field(
+        description="what the key may do: read < operate < admin",
+        json_schema_extra={"enum": list(ROLES)},
+        examples=["operate"],
+    )
+    name: str = Field(
+        min_length=1,
+        max_length=MAX_KEY_NAME,
+        pattern=r"^[^\x00-\x1f\x7f]*$",
+        description="label: who or what uses the key (no control characters)",
+        examples=["scada gateway"],
+    )
+
+    @field_validator("role")
+    @classmethod
+    def _role(cls, value: str) -> str:
+        return _choice("role", value, ROLES)
+
+
+class ApiKeyOut(BaseModel):
+    """An API key as listed: never the key itself nor its hash."""
+
+    id: int
+    name: str
+    role: str = Field(description="read, operate or admin")
+    shown: str = Field(description="the key's first characters, to recognise it")
+    created_at: datetime
+    revoked_at: datetime | None = Field(description="when it was revoked (null: active)")
+
+    @classmethod
+    def fields_of(cls, row: ApiKey) -> dict[str, Any]:
+        """The fields of this model for an API-key row."""
+        return {
+            "id": row.id, "name": row.name, "role": row.role, "shown": row.shown,
+            "created_at": row.created_at, "revoked_at": row.revoked_at,
+        }  # fmt: skip
+
+    @classmethod
+    def of(cls, row: ApiKey) -> ApiKeyOut:
+        """The answer for an API-key row."""
+        return cls(**cls.fields_of(row))
+
+
+class ApiKeyCreated(ApiKeyOut):
+    """A new API key, with the key in clear: this answer is the only time it is shown."""
+
+    key: str = Field(description="the key (Authorization: Bearer <key>); shown only once")
+
+    @classmethod
+    def of_new(cls, row: ApiKey, key: str) -> ApiKeyCreated:
+        """The answer for a row just created with ``key``."""
+        return cls(**cls.fields_of(row), key=key)

@@ -1,4 +1,4 @@
-"""The service's commands: ``serve``, ``worker``, ``db upgrade``, ``apikey create``.
+"""The service's commands: ``serve``, ``worker``, ``db upgrade``, ``apikey create|list|revoke``.
 
 :func:`add_service_commands` adds them to the ``pumpsched`` parser of :mod:`app.cli`.
 Each reads :class:`app.settings.Settings` (``PUMPSCHED_*``), migrates the database first
@@ -19,6 +19,7 @@ import signal
 import sys
 import threading
 from collections.abc import Callable, Sequence
+from datetime import datetime
 from multiprocessing.process import BaseProcess
 from types import FrameType
 from typing import TYPE_CHECKING
@@ -102,7 +103,14 @@ def _db_upgrade(args: argparse.Namespace) -> None:
 
 def _apikey_create(args: argparse.Namespace) -> None:
     from app import crud
+    from app.schemas import ApiKeyCreate
 
+    if args.name:  # the API's own rules for a label (length, no control characters)
+        try:
+            ApiKeyCreate(role=args.role, name=args.name)
+        except ValidationError as exc:
+            problem = exc.errors()[0]["msg"]
+            raise InputError(f"--name: {problem}") from None
     engine = prepare_database(settings_from_env())
     with make_sessionmaker(engine).begin() as session:
         row, key = crud.create_api_key(session, args.role, args.name)
@@ -112,6 +120,67 @@ def _apikey_create(args: argparse.Namespace) -> None:
         return
     print(key)
     print(f"API key {row.id} ({row.role}) created; it is shown only now", file=sys.stderr)
+
+
+def _key_fields(row: ApiKey) -> dict[str, object]:
+    """What ``apikey list`` and ``revoke`` tell of a key, as ``GET /v1/api-keys`` does
+    (never the key nor its hash)."""
+    from app.schemas import ApiKeyOut
+
+    return ApiKeyOut.of(row).model_dump(mode="json")
+
+
+def _utc(moment: datetime | None) -> str:
+    return "-" if moment is None else f"{moment:%Y-%m-%d %H:%M:%S}"
+
+
+def _apikey_list(args: argparse.Namespace) -> None:
+    from app import crud
+    from app.schemas import MAX_PAGE
+
+    engine = prepare_database(settings_from_env())
+    rows: list[ApiKey] = []
+    with make_sessionmaker(engine).begin() as session:
+        while True:
+            page, total = crud.list_api_keys(session, MAX_PAGE, len(rows))
+            rows += page
+            if not page or len(rows) >= total:
+                break
+    engine.dispose()
+    if args.json:
+        print(json.dumps([_key_fields(row) for row in rows]))
+        return
+    header = ("id", "name", "role", "shown", "created (UTC)", "revoked (UTC)")
+    table = [header] + [
+        (str(r.id), r.name, r.role, r.shown, _utc(r.created_at), _utc(r.revoked_at)) for r in rows
+    ]
+    widths = [max(len(line[column]) for line in table) for column in range(len(header))]
+    for ident, *cells in table:  # the id right-aligned, the other columns left-aligned
+        padded = [cell.ljust(width) for cell, width in zip(cells, widths[1:], strict=True)]
+        print("  ".join([ident.rjust(widths[0]), *padded]).rstrip())
+    active = sum(row.revoked_at is None for row in rows)
+    print(f"{len(rows)} API key(s), {active} active", file=sys.stderr)
+
+
+def _apikey_revoke(args: argparse.Namespace) -> None:
+    from app import crud
+    from app.errors import ConflictError, NotFoundError
+
+    engine = prepare_database(settings_from_env())
+    try:
+        with make_sessionmaker(engine).begin() as session:
+            row = crud.revoke_api_key(session, args.id)
+    except (NotFoundError, ConflictError) as exc:
+        raise InputError(str(exc)) from None
+    finally:
+        engine.dispose()
+    if args.json:
+        print(json.dumps(_key_fields(row)))
+        return
+    print(
+        f"API key {row.id} ({row.role}, {row.name!r}, {row.shown}…) revoked at "
+        f"{_utc(row.revoked_at)} UTC; the service refuses it from now on"
+    )
 
 
 class EmbeddedWorkers:
@@ -237,6 +306,13 @@ def _worker(args: argparse.Namespace) -> None:
 
 
 # --------------------------------------------------------------------------- parser
+def _key_id(text: str) -> int:
+    """An API key's id on the command line (argparse reports a bad one, exit status 2)."""
+    if not (text.isascii() and text.isdigit()) or not 1 <= int(text) <= 2**31 - 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: an API key id is a positive whole number")
+    return int(text)
+
+
 def add_service_commands(commands: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``serve``, ``worker``, ``db`` and ``apikey`` to the subcommands ``commands``."""
     env = "Settings come from PUMPSCHED_* environment variables (see app/settings.py)."
@@ -292,6 +368,29 @@ def add_service_commands(commands: argparse._SubParsersAction[argparse.ArgumentP
     create.add_argument("--name", default="", metavar="TEXT", help="label of the key")
     create.add_argument("--json", action="store_true", help="print id, role, name, key as JSON")
     create.set_defaults(handler=_apikey_create)
+
+    listing = key_commands.add_parser(
+        "list",
+        help="list the API keys (revoked ones too), newest first",
+        description=(
+            "List the API keys: id, name, role, the first characters of the key, when it was "
+            f"created and revoked (UTC). Never the key nor its hash. {env}"
+        ),
+    )
+    listing.add_argument("--json", action="store_true", help="print the keys as JSON")
+    listing.set_defaults(handler=_apikey_list)
+    revoke = key_commands.add_parser(
+        "revoke",
+        help="revoke an API key at once",
+        description=(
+            "Revoke the API key ID (see apikey list): the service refuses it from now on. "
+            "A revoked key stays revoked; the last active admin key cannot be revoked "
+            f"(create another one first). {env}"
+        ),
+    )
+    revoke.add_argument("id", type=_key_id, metavar="ID", help="the key's id (apikey list)")
+    revoke.add_argument("--json", action="store_true", help="print the revoked key as JSON")
+    revoke.set_defaults(handler=_apikey_revoke)
 
 
 def _main(argv: Sequence[str] | None = None) -> int:

@@ -59,6 +59,7 @@ def test_openapi_lists_the_routes_and_the_bearer_scheme(api):
         "/v1/datasets", "/v1/datasets/{dataset_id}", "/v1/recommendations", "/v1/schedules",
         "/v1/schedules/{schedule_id}", "/v1/reports", "/v1/reports/{report_id}",
         "/v1/reports/{report_id}/html", "/v1/reports/{report_id}/cancel",
+        "/v1/api-keys", "/v1/api-keys/{key_id}/revoke",
     }  # fmt: skip
     assert schema["components"]["securitySchemes"]["HTTPBearer"] == {
         "type": "http", "scheme": "bearer",

@@ -5,7 +5,15 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from app.api.routes import datasets, policies, recommendations, reports, schedules, training_runs
+from app.api.routes import (
+    api_keys,
+    datasets,
+    policies,
+    recommendations,
+    reports,
+    schedules,
+    training_runs,
+)
 
 __all__ = ["api_router"]
 
@@ -16,3 +24,4 @@ api_router.include_router(datasets.router)
 api_router.include_router(recommendations.router)
 api_router.include_router(schedules.router)
 api_router.include_router(reports.router)
+api_router.include_router(api_keys.router)
