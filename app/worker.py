@@ -337,14 +337,60 @@ class Worker:
 
         return progress
 
-    def _end(self, ident: str, monitor: _Monitor, state: str, **values: object) -> None:
+    def _end(
+        self, model: jobs.JobModel, ident: str, monitor: _Monitor, state: str, **values: object
+    ) -> None:
         with self.sessions.begin() as session:
             done = jobs.finish(
-                session, TrainingRun, ident, self.id, state, step=monitor.step,
-                log=monitor.log, **values,
+                session, model, ident, self.id, state, step=monitor.step, log=monitor.log,
+                **values,
             )  # fmt: skip
         if not done:
-            print(f"pumpsched worker {self.id}: lost run {ident} before it ended", file=sys.stderr)
+            noun = "run" if model is TrainingRun else "report"
+            lost = f"pumpsched worker {self.id}: lost {noun} {ident} before it ended"
+            print(lost, file=sys.stderr)
+
+    def _settle(
+        self,
+        model: jobs.JobModel,
+        ident: str,
+        monitor: _Monitor,
+        work: Callable[[], str],
+        cancelled: Callable[[], str],
+        released: Callable[[], tuple[int, str]],
+    ) -> str:
+        """Run ``work`` (it returns the job's final state) and end the job as whatever
+        stopped it says: a cancel (log line ``cancelled()``), a lost claim, the worker's
+        stop (the job is released at the step and with the line ``released()`` gives), bad
+        input or an internal error (failed, with the message). Returns the final state."""
+        try:
+            return work()
+        except CancelRequestedError:
+            monitor.finish()
+            monitor.add(cancelled())
+            self._end(model, ident, monitor, "cancelled")
+            return "cancelled"
+        except JobLostError:
+            monitor.finish()
+            return "lost"
+        except WorkerStoppingError:
+            monitor.finish()
+            step, line = released()
+            monitor.add(line)
+            with self.sessions.begin() as session:
+                jobs.release(session, model, ident, self.id, step, monitor.log)
+            return "queued"
+        except InputError as exc:
+            monitor.finish()
+            monitor.add(f"failed: {exc}")
+            self._end(model, ident, monitor, "failed", error=str(exc))
+        except Exception as exc:
+            monitor.finish()
+            for line in traceback.format_exc().strip().splitlines()[-8:]:
+                monitor.add(line)
+            error = f"internal error: {type(exc).__name__}: {exc}"
+            self._end(model, ident, monitor, "failed", error=error)
+        return "failed"
 
     def _succeed(self, run: TrainingRun, out: Path, monitor: _Monitor, result: TrainResult) -> None:
         with self.sessions.begin() as session:
@@ -386,53 +432,24 @@ class Worker:
         training_log.addHandler(phases)
         if training_log.getEffectiveLevel() > logging.INFO:
             training_log.setLevel(logging.INFO)
-        state = "failed"
-        try:
+
+        def work() -> str:
             self._check_dataset(run, data_dir)
             resume = self._prepare(run, out, monitor)
             result = train(data_dir, out, train_config(run), resume, self._progress(monitor))
             monitor.finish()
             self._succeed(run, out, monitor, result)
-            state = "succeeded"
-        except CancelRequestedError:
-            monitor.finish()
-            monitor.add(f"cancelled at update {monitor.step}")
-            self._end(ident, monitor, "cancelled")
-            state = "cancelled"
-        except JobLostError:
-            monitor.finish()
-            state = "lost"
-        except WorkerStoppingError:
-            monitor.finish()
-            monitor.add(f"released at update {monitor.step}: worker {self.id} is stopping")
-            with self.sessions.begin() as session:
-                jobs.release(session, TrainingRun, ident, self.id, monitor.step, monitor.log)
-            state = "queued"
-        except InputError as exc:
-            monitor.finish()
-            monitor.add(f"failed: {exc}")
-            self._end(ident, monitor, "failed", error=str(exc))
-        except Exception as exc:
-            monitor.finish()
-            for line in traceback.format_exc().strip().splitlines()[-8:]:
-                monitor.add(line)
-            self._end(
-                ident, monitor, "failed", error=f"internal error: {type(exc).__name__}: {exc}"
-            )
-        return state
+            return "succeeded"
+
+        return self._settle(
+            TrainingRun, ident, monitor, work,
+            cancelled=lambda: f"cancelled at update {monitor.step}",
+            released=lambda: (
+                monitor.step, f"released at update {monitor.step}: worker {self.id} is stopping"
+            ),
+        )  # fmt: skip
 
     # ------------------------------------------------------------------ one report
-    def _end_report(self, ident: str, monitor: _Monitor, state: str, **values: object) -> None:
-        with self.sessions.begin() as session:
-            done = jobs.finish(
-                session, Report, ident, self.id, state, step=monitor.step, log=monitor.log,
-                **values,
-            )  # fmt: skip
-        if not done:
-            print(
-                f"pumpsched worker {self.id}: lost report {ident} before it ended", file=sys.stderr
-            )
-
     def _report_progress(self, monitor: _Monitor) -> Callable[[int, str], None]:
         def progress(done: int, line: str) -> None:
             monitor.step = done
@@ -457,10 +474,10 @@ class Worker:
         monitor = _Monitor(self, ident, report.log, Path(os.devnull), model=Report)
         monitor.add(f"claimed by worker {self.id} (attempt {report.attempts})")
         monitor.start()
-        state = "failed"
         threads = torch.get_num_threads()
         torch.set_num_threads(REPORT_THREADS)
-        try:
+
+        def work() -> str:
             with self.sessions() as session:
                 prepared = prepare_report(session, self.settings, report)
             built = build_report(self.settings, prepared, self._report_progress(monitor))
@@ -473,35 +490,18 @@ class Worker:
                     sha256=built.json_sha256, html_path=built.html_path,
                     html_sha256=built.html_sha256,
                 )  # fmt: skip
-            state = "succeeded" if done else "lost"
-        except CancelRequestedError:
-            monitor.finish()
-            monitor.add(f"cancelled after {monitor.step} of {report.steps} evaluations")
-            self._end_report(ident, monitor, "cancelled")
-            state = "cancelled"
-        except JobLostError:
-            monitor.finish()
-            state = "lost"
-        except WorkerStoppingError:
-            monitor.finish()
-            monitor.add(f"released: worker {self.id} is stopping (the report starts again)")
-            with self.sessions.begin() as session:
-                jobs.release(session, Report, ident, self.id, 0, monitor.log)
-            state = "queued"
-        except InputError as exc:
-            monitor.finish()
-            monitor.add(f"failed: {exc}")
-            self._end_report(ident, monitor, "failed", error=str(exc))
-        except Exception as exc:
-            monitor.finish()
-            for line in traceback.format_exc().strip().splitlines()[-8:]:
-                monitor.add(line)
-            self._end_report(
-                ident, monitor, "failed", error=f"internal error: {type(exc).__name__}: {exc}"
-            )
+            return "succeeded" if done else "lost"
+
+        try:
+            return self._settle(
+                Report, ident, monitor, work,
+                cancelled=lambda: f"cancelled after {monitor.step} of {report.steps} evaluations",
+                released=lambda: (
+                    0, f"released: worker {self.id} is stopping (the report starts again)"
+                ),
+            )  # fmt: skip
         finally:
             torch.set_num_threads(threads)
-        return state
 
 
 def install_stop_signals(stop: threading.Event) -> None:
