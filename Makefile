@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: run demo test lint typecheck bench bench-d3rlpy install clean
+.PHONY: run demo test lint typecheck bench bench-d3rlpy install clean docker-base docker
 
 install: $(STAMP)
 
@@ -63,3 +63,17 @@ bench: $(STAMP) $(D3RLPY_STAMP) $(WORMS)/transitions-pi2.npz
 
 clean:
 	rm -rf $(VENV) $(D3RLPY_VENV) .pytest_cache .mypy_cache .ruff_cache
+
+# The Docker image (see the Dockerfile). `make docker-base`: a Debian bookworm base image,
+# pumpsched-base:bookworm, built with debootstrap, for machines without Docker Hub.
+# `make docker`: the image pumpsched, with the CPU torch wheel from /opt/wheels (if there)
+# in docker/wheels/; BASE=pumpsched-base:bookworm for the local base, DOCKER_BUILD_ARGS for
+# more, e.g. '--build-arg PIP_NO_INDEX=1' to install from docker/wheels/ only.
+BASE ?= python:3.11-slim
+DOCKER_BUILD_ARGS ?=
+docker-base:
+	docker/base-from-debian.sh pumpsched-base:bookworm
+
+docker:
+	for w in /opt/wheels/torch-2.13.0+cpu*.whl; do test ! -f "$$w" || cp -u "$$w" docker/wheels/; done
+	docker build --build-arg BASE=$(BASE) $(DOCKER_BUILD_ARGS) -t pumpsched .
