@@ -325,15 +325,25 @@ class Worker:
                 f"{run.dataset.sha256[:12]}…)"
             )
 
-    def _progress(self, monitor: _Monitor) -> Callable[[int, dict[str, float]], None]:
-        def progress(step: int, figures: dict[str, float]) -> None:
-            monitor.step = step
+    def _check(self, monitor: _Monitor) -> Callable[[], None]:
+        """Raises what should stop the job now: its claim lost, a cancel, the worker's stop."""
+
+        def check() -> None:
             if monitor.lost.is_set():
                 raise JobLostError
             if monitor.cancel.is_set():
                 raise CancelRequestedError
             if self.stop.is_set():
                 raise WorkerStoppingError
+
+        return check
+
+    def _progress(self, monitor: _Monitor) -> Callable[[int, dict[str, float]], None]:
+        check = self._check(monitor)
+
+        def progress(step: int, figures: dict[str, float]) -> None:
+            monitor.step = step
+            check()
 
         return progress
 
@@ -436,7 +446,10 @@ class Worker:
         def work() -> str:
             self._check_dataset(run, data_dir)
             resume = self._prepare(run, out, monitor)
-            result = train(data_dir, out, train_config(run), resume, self._progress(monitor))
+            result = train(
+                data_dir, out, train_config(run), resume, self._progress(monitor),
+                check=self._check(monitor),
+            )  # fmt: skip
             monitor.finish()
             self._succeed(run, out, monitor, result)
             return "succeeded"
@@ -451,15 +464,12 @@ class Worker:
 
     # ------------------------------------------------------------------ one report
     def _report_progress(self, monitor: _Monitor) -> Callable[[int, str], None]:
+        check = self._check(monitor)
+
         def progress(done: int, line: str) -> None:
             monitor.step = done
             monitor.add(line)
-            if monitor.lost.is_set():
-                raise JobLostError
-            if monitor.cancel.is_set():
-                raise CancelRequestedError
-            if self.stop.is_set():
-                raise WorkerStoppingError
+            check()
 
         return progress
 

@@ -263,15 +263,25 @@ def _append(path: Path, record: dict[str, Any]) -> None:
         handle.write(json.dumps(record) + "\n")
 
 
-def _phase(name: str) -> Callable[[int, int], None]:
-    """A progress callback of a preparation phase that logs ``name`` done/total."""
+@dataclass(frozen=True)
+class _Hooks:
+    """What the preparation phases share with :func:`train`'s caller: the SIMIL collection
+    cache and ``check``, called whenever a phase reports progress (raising from it stops
+    the run there, as raising from ``progress`` does during the updates)."""
 
-    def report(done: int, total: int) -> None:
-        _log.info(
-            "%s: %d/%d", name, done, total, extra={"phase": name, "done": done, "total": total}
-        )
+    cache_dir: str | Path | None = None
+    check: Callable[[], object] | None = None
 
-    return report
+    def phase(self, name: str) -> Callable[[int, int], None]:
+        """A progress callback of the phase ``name``: logs done/total, then checks."""
+
+        def report(done: int, total: int) -> None:
+            extra = {"phase": name, "done": done, "total": total}
+            _log.info("%s: %d/%d", name, done, total, extra=extra)
+            if self.check is not None:
+                self.check()
+
+        return report
 
 
 @dataclass
@@ -295,7 +305,9 @@ def _setup_fbc(config: TrainConfig, transitions: Transitions) -> _Setup:
     return _Setup(select_days(transitions, days), learner, kept, kept)
 
 
-def _setup_topr(config: TrainConfig, transitions: Transitions, out: Path, resume: bool) -> _Setup:
+def _setup_topr(
+    config: TrainConfig, transitions: Transitions, out: Path, resume: bool, hooks: _Hooks
+) -> _Setup:
     learner = make_learner("topr", seed=config.seed)
     assert isinstance(learner, TOPR) and isinstance(learner.config, TOPRConfig)
     advantages = day_advantages(
@@ -314,7 +326,7 @@ def _setup_topr(config: TrainConfig, transitions: Transitions, out: Path, resume
     if not resume:  # a resumed run reads the behaviour network from its checkpoint
         behaviour = make_learner("bc", seed=config.seed)
         replay = make_replay("uniform", transitions, split="train", seed=config.seed)
-        report = _phase("behaviour")
+        report = hooks.phase("behaviour")
         figures: dict[str, float] = {}
         for step in range(1, steps + 1):
             figures = behaviour.update(replay.sample(behaviour.config.batch_size))
@@ -353,21 +365,21 @@ def _collect(
     transitions: Transitions,
     env_config: EnvConfig,
     config: TrainConfig,
-    cache_dir: str | Path | None,
+    hooks: _Hooks,
 ) -> SimilRollouts:
     """π_kNN's transitions with the bonus ρ·η, read from ``cache_dir`` when a run of the
     same data set, reward, k and interval collected them already (the collection does not
     depend on the seed or on ρ), else collected and, with ``cache_dir``, cached."""
     cache = None
-    if cache_dir is not None:
-        cache = simil_cache_path(cache_dir, dataset, transitions, policy.k, config.subsample)
+    if hooks.cache_dir is not None:
+        cache = simil_cache_path(hooks.cache_dir, dataset, transitions, policy.k, config.subsample)
         if cache.is_file():
             cached, _ = SimilRollouts.load(cache)
             if cached.transitions.dataset_sha256 == dataset.sha256:
                 _log.info("SIMIL transitions read from %s", cache)
                 return cached.with_rho(config.rho)
     rollouts = collect_transitions(
-        policy, dataset, env_config, rho=config.rho, progress=_phase("collect")
+        policy, dataset, env_config, rho=config.rho, progress=hooks.phase("collect")
     )
     if cache is not None:
         cache.parent.mkdir(parents=True, exist_ok=True)
@@ -381,7 +393,7 @@ def _setup_simil(
     transitions: Transitions,
     out: Path,
     resume: bool,
-    cache_dir: str | Path | None = None,
+    hooks: _Hooks,
 ) -> _Setup:
     env_config = EnvConfig(
         reward=config.reward,
@@ -404,7 +416,7 @@ def _setup_simil(
         if k is None:
             chosen = select_k(
                 demonstrations, dataset, env_config, candidates=config.k_candidates,
-                k_days=config.k_days, config=simil, progress=_phase("k selection"),
+                k_days=config.k_days, config=simil, progress=hooks.phase("k selection"),
             )  # fmt: skip
             selection = chosen.as_dict()
             k = chosen.best_k
@@ -415,7 +427,7 @@ def _setup_simil(
             meta={"dataset_sha256": dataset.sha256, "k_selection": selection},
         )  # fmt: skip
         policy.save(policy_path)
-        rollouts = _collect(policy, dataset, transitions, env_config, config, cache_dir)
+        rollouts = _collect(policy, dataset, transitions, env_config, config, hooks)
         rollouts.save(rollouts_path, {"k": k, "subsample": config.subsample})
         if not resume:
             _append(out / METRICS, {"kind": "collect", "step": 0, **rollouts.summary()})
@@ -438,14 +450,14 @@ def _setup(
     transitions: Transitions,
     out: Path,
     resume: bool,
-    cache_dir: str | Path | None,
+    hooks: _Hooks,
 ) -> _Setup:
     if config.algo == SIMIL_REM:
-        return _setup_simil(config, dataset, transitions, out, resume, cache_dir)
+        return _setup_simil(config, dataset, transitions, out, resume, hooks)
     if config.algo == "fbc":
         return _setup_fbc(config, transitions)
     if config.algo == "topr":
-        return _setup_topr(config, transitions, out, resume)
+        return _setup_topr(config, transitions, out, resume, hooks)
     return _Setup(transitions, make_learner(config.algo, seed=config.seed))
 
 
@@ -456,12 +468,16 @@ def train(
     resume: bool = False,
     progress: Callable[[int, dict[str, float]], object] | None = None,
     cache_dir: str | Path | None = None,
+    check: Callable[[], object] | None = None,
 ) -> TrainResult:
     """Run (or, with ``resume``, continue) the training of ``config`` on the set in ``data_dir``.
 
     ``progress`` is called after every update with the number of updates done and the
     latest figures (loss, Q-value). ``cache_dir``: where ``simil-rem`` runs share the k-NN
     policy's collected transitions (:func:`simil_cache_path`); None collects every time.
+    ``check`` is called whenever a preparation phase (k selection, collection, TOPR's BC
+    fit) reports progress: an exception raised from it (or from ``progress``) stops the
+    run, which keeps its last checkpoint.
     """
     dataset = read_dataset(data_dir)
     out = Path(out_dir)
@@ -487,7 +503,7 @@ def train(
     torch.set_num_threads(1)
     t_prepare = time.perf_counter()
     transitions = _transitions(dataset, config.reward)
-    setup = _setup(config, dataset, transitions, out, resume, cache_dir)
+    setup = _setup(config, dataset, transitions, out, resume, _Hooks(cache_dir, check))
     notes = {**setup.notes, "prepare_seconds": time.perf_counter() - t_prepare}
     # PER's β anneals from 0.4 to 1 over the whole run; N-step returns discount by γ.
     wanted = {"beta_steps": config.steps, "gamma": setup.learner.config.gamma}

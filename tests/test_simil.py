@@ -424,3 +424,22 @@ def test_the_simil_rem_command_chooses_k_and_prints_the_table(small_set, tmp_pat
                        "--data", str(small_set), "--out", str(tmp_path / "x")])  # fmt: skip
         assert status == 2 and message in capsys.readouterr().err
         assert not (tmp_path / "x").exists()
+
+
+def test_a_check_raising_during_the_collection_stops_the_run_there(small_set, tmp_path):
+    class StopError(Exception):
+        pass
+
+    phases: list[int] = []
+
+    def check() -> None:
+        phases.append(1)
+        if len(phases) == 3:  # the third progress report of the collection
+            raise StopError
+
+    config = TrainConfig(algo="simil-rem", k=3, subsample=30, steps=5, eval_days=0)
+    with pytest.raises(StopError):
+        train(small_set, tmp_path / "run", config, check=check)
+    assert len(phases) == 3
+    assert not (tmp_path / "run" / "simil-transitions.npz").exists()
+    assert not (tmp_path / "run" / "policy.pt").exists()
