@@ -399,9 +399,11 @@ def paper_runs(
     subsample: int = 10,
     log_every: int | None = None,
     checkpoint_every: int | None = None,
+    rho_seeds: int | None = None,
 ) -> list[Run]:
     """The paper's grid: ``ALGO-REWARD-sSEED`` for REM, BCQ, SIMIL + REM × Π1, Π2 × seeds
-    (SIMIL with ρ = 1), then ``simil-rem-pi1-rhoR-sSEED`` for every other ρ of ``rhos``.
+    (SIMIL with ρ = 1), then ``simil-rem-pi1-rhoR-sSEED`` for every other ρ of ``rhos`` and
+    the first ``rho_seeds`` seeds (default: all of them).
 
     The SIMIL options (k, k_days, subsample, ρ) are set on the SIMIL runs only, so that
     changing them leaves the REM and BCQ runs valid for resumption.
@@ -421,7 +423,7 @@ def paper_runs(
     for rho in rhos:
         if rho == MAIN_RHO:
             continue
-        for seed in range(seeds):
+        for seed in range(seeds if rho_seeds is None else min(rho_seeds, seeds)):
             config = replace(simil, reward="pi1", seed=seed, rho=rho)
             labels = {"group": "rho", "algo": "simil-rem", "reward": "pi1", "rho": rho}
             runs.append(Run(f"simil-rem-pi1-rho{rho:g}-s{seed}", config, labels))
@@ -440,10 +442,12 @@ def rho_table(
     runs: Sequence[Mapping[str, Any]],
     rhos: Sequence[float],
     policies: Mapping[str, Mapping[str, Any]] | None = None,
+    rho_seeds: int | None = None,
 ) -> list[dict[str, Any]]:
     """The ρ sensitivity of SIMIL + REM Π1: one row per ρ, over its seeds.
 
-    ρ = 1 is the main grid's ``simil-rem-pi1`` runs, the others the ``rho`` runs.
+    ρ = 1 is the main grid's ``simil-rem-pi1`` runs (those of the first ``rho_seeds``
+    seeds, so that every row has the same seeds), the others the ``rho`` runs.
     ``policies`` (the report's, by run name) adds the gap to the optimum.
     """
     table = []
@@ -455,6 +459,7 @@ def rho_table(
                 if r["labels"].get("group") == "main"
                 and r["algo"] == "simil-rem"
                 and r["reward"] == "pi1"
+                and (rho_seeds is None or r["seed"] < rho_seeds)
             ]
         else:
             members = [
@@ -642,6 +647,7 @@ def _experiment_paper(args: argparse.Namespace) -> None:
     seeds = _positive(args.seeds, "--seeds")
     steps = _positive(args.steps, "--steps")
     rhos = _rhos(args.rhos)
+    rho_seeds = None if args.rho_seeds is None else _positive(args.rho_seeds, "--rho-seeds")
     from policies.replay.names import REPLAYS
 
     if args.replay not in REPLAYS:
@@ -649,7 +655,7 @@ def _experiment_paper(args: argparse.Namespace) -> None:
     k = None if args.k in (None, "auto") else _k(args.k)
     runs = paper_runs(
         seeds, steps, rhos, args.replay, k, args.k_days, args.subsample,
-        args.log_every, args.checkpoint_every,
+        args.log_every, args.checkpoint_every, rho_seeds,
     )  # fmt: skip
     from app.reports import PolicyResult, write_report
     from app.sweeps import OPTIMUM, Task, execute
@@ -706,7 +712,8 @@ def _experiment_paper(args: argparse.Namespace) -> None:
         "table_2": summary["table_2_energy_vs_real_world"],
         "table_3": summary["table_3_action_shares_pct"],
         "best_policy": summary["table_3_action_shares_pct"]["best_policy"],
-        "rho_sensitivity": rho_table(run_results, rhos, summary["policies"]),
+        "rho_seeds": rho_seeds or seeds,
+        "rho_sensitivity": rho_table(run_results, rhos, summary["policies"], rho_seeds),
         "recorded": recorded.result["evaluation"],
         "optimum": optimum_figures,
         "runs": run_results,
@@ -837,6 +844,14 @@ def add_experiment_commands(
         default="0,1,5",
         metavar="R,R,…",
         help="ρ of the SIMIL sensitivity (default 0,1,5; 1 is the main grid's)",
+    )
+    paper.add_argument(
+        "--rho-seeds",
+        type=int,
+        default=None,
+        metavar="N",
+        help="seeds 0 … N-1 of the ρ sensitivity runs (default: --seeds); its ρ = 1 row "
+        "then takes the main grid's runs of those seeds",
     )
     paper.add_argument(
         "--no-optimum", action="store_true", help="leave out the perfect-foresight optimum"

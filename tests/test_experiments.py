@@ -330,6 +330,32 @@ def test_the_paper_grid_report_and_rho_table(small_set, tmp_path):
     assert "simil-rem ρ=0" in (out / "report" / "report.html").read_text()
 
 
+def test_the_rho_runs_can_take_fewer_seeds_and_their_table_the_same_ones():
+    from app.experiments import paper_runs, rho_table
+
+    names = [run.name for run in paper_runs(3, 10, (0.0, 1.0, 5.0), rho_seeds=2)]
+    assert len(names) == 3 * 2 * 3 + 2 * 2
+    assert [n for n in names if "rho" in n] == [
+        "simil-rem-pi1-rho0-s0", "simil-rem-pi1-rho0-s1",
+        "simil-rem-pi1-rho5-s0", "simil-rem-pi1-rho5-s1",
+    ]  # fmt: skip
+
+    def result(name, seed, group, energy, rho=None):
+        labels = {"group": group, **({} if rho is None else {"rho": rho})}
+        evaluation = {"energy_vs_recorded_pct": energy, "violating_days": 0}
+        return {"name": name, "seed": seed, "algo": "simil-rem", "reward": "pi1",
+                "labels": labels, "evaluation": evaluation, "q_abs_mean": 1.0}  # fmt: skip
+
+    runs = [result(f"simil-rem-pi1-s{s}", s, "main", -1.0 - s) for s in range(3)]
+    runs += [result(f"simil-rem-pi1-rho0-s{s}", s, "rho", 2.0 + s, 0.0) for s in range(2)]
+    rows = {row["rho"]: row for row in rho_table(runs, (0.0, 1.0), rho_seeds=2)}
+    assert rows[1.0]["runs"] == ["simil-rem-pi1-s0", "simil-rem-pi1-s1"]  # seed 2 left out
+    assert rows[1.0]["energy_vs_real_world_pct"]["mean"] == pytest.approx(-1.5)
+    assert rows[0.0]["energy_vs_real_world_pct"]["mean"] == pytest.approx(2.5)
+    every = {row["rho"]: row for row in rho_table(runs, (0.0, 1.0))}
+    assert every[1.0]["energy_vs_real_world_pct"]["n"] == 3
+
+
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
@@ -355,6 +381,7 @@ def test_bad_study_input_is_refused(small_set, tmp_path, argv, message):
         (["--rhos", "0,-1"], "--rhos"),
         (["--k", "zero"], "--k 'zero'"),
         (["--replay", "lifo"], "--replay 'lifo'"),
+        (["--rho-seeds", "0"], "--rho-seeds 0"),
     ],
 )
 def test_bad_paper_input_is_refused(small_set, tmp_path, argv, message):
