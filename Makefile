@@ -32,7 +32,12 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
+# The browser tests (tests/test_dashboard.py) drive Debian's chromium: installed here if missing.
 test: lint typecheck
+	@test -x /usr/bin/chromium || if [ "$$(id -u)" = 0 ]; then \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; \
+	else echo "make test: /usr/bin/chromium is missing, so the browser tests are skipped;" \
+		"install it with: sudo apt-get install -y chromium"; fi
 	$(BIN)/python -m pytest
 
 # d3rlpy for the BCQ comparison, in an environment of its own (it pins gymnasium 1.0.0).

@@ -25,6 +25,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.api.router import api_router
 from app.api.routes import health
+from app.dashboard import router as dashboard_router
 from app.db import head_revision, make_engine, make_sessionmaker
 from app.errors import ConflictError, FieldError, NotFoundError
 from app.metrics import LatencyMiddleware, ServiceMetrics
@@ -200,6 +201,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.head_revision = head_revision()
     app.state.policy_cache = cache
     app.include_router(health.router)
+    app.include_router(dashboard_router)  # the operator page at / (app/dashboard/)
     app.include_router(api_router)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(FieldError, _field_error)
