@@ -168,9 +168,7 @@ def report_summary(
             )
         table_2.append(row)
     learned = [r for r in results if r.algo is not None]
-    # the best policy saves most among those that keep every limit (else among all)
-    safe = [r for r in learned if policies[r.name]["violating_days"] == 0] or learned
-    best = min(safe, key=lambda r: policies[r.name]["energy_vs_recorded_pct"], default=None)
+    best = best_policy({r.name: policies[r.name] for r in learned})
     summary: dict[str, Any] = {
         "period": results[0].evaluation.split,
         "days": len(dates),
@@ -179,10 +177,10 @@ def report_summary(
         "policies": policies,
         "table_2_energy_vs_real_world": table_2,
         "table_3_action_shares_pct": {
-            "best_policy": None if best is None else best.name,
+            "best_policy": best,
             "ours": {
                 name: policies[name]["action_shares_pct"]
-                for name in ([] if best is None else [best.name])
+                for name in ([] if best is None else [best])
                 + [r.name for r in results if r.algo is None]
             },
             "paper": {k: list(v) for k, v in PAPER_SHARES_PCT.items()},
@@ -374,6 +372,18 @@ compares it with the recorded operation of the same days.</p>
 <h2>Charts</h2>{charts}
 </body></html>
 """
+
+
+def best_policy(figures: Mapping[str, Mapping[str, Any]]) -> str | None:
+    """The best of the learned policies ``figures`` (name → its evaluation figures): the
+    fewest days that break a limit (none, where any keeps them all), then the least
+    energy against the record. A policy that saves by emptying the tank is never the best
+    while another breaks fewer limits. None for no policy."""
+    return min(
+        figures,
+        key=lambda name: (figures[name]["violating_days"], figures[name]["energy_vs_recorded_pct"]),
+        default=None,
+    )
 
 
 def write_report(

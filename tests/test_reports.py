@@ -89,3 +89,15 @@ def test_bad_reports_are_refused_and_leave_nothing(results, tmp_path, generated)
     write_report(results[:2], out, overwrite=True)
     assert "rem-pi1-s0" in (out / "report.html").read_text()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["r"]
+
+
+def test_the_best_policy_breaks_the_fewest_limits_then_uses_the_least_energy():
+    from app.reports import best_policy
+
+    def figures(violating, energy):
+        return {"violating_days": violating, "energy_vs_recorded_pct": energy}
+
+    never_pumps = figures(366, -59.97)
+    assert best_policy({"a": never_pumps, "b": figures(5, 8.8), "c": figures(14, 9.1)}) == "b"
+    assert best_policy({"a": never_pumps, "b": figures(0, 2.0), "c": figures(0, -1.5)}) == "c"
+    assert best_policy({}) is None
