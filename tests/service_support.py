@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import secrets
 import shutil
+import socket
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -26,6 +27,14 @@ from simulator.rewards import RewardConfig
 PG_ENV = "PUMPSCHED_TEST_DATABASE_URL"
 ACTIONS = ("NOP", "NP1", "NP2", "NP3", "NP4")
 SCADA_COLUMNS = ["timestamp", "tank_level_m", "demand_m3h", "flow_m3h", "pump", "power_kw"]
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 now (for a server started as a process)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
 
 
 @contextmanager

@@ -9,7 +9,6 @@ import math
 import os
 import queue
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -18,7 +17,7 @@ from pathlib import Path
 
 import httpx2 as httpx
 import torch
-from service_support import scada_csv
+from service_support import free_port, scada_csv
 
 from policies.learners import Learner
 from simulator.files import file_sha256
@@ -28,12 +27,6 @@ RUN = {"algo": "rem", "replay": "per", "steps": 300, "checkpoint_every": 50, "lo
        "eval_days": 0}  # fmt: skip
 
 pytest_plugins = ["service_fixtures"]
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Service:

@@ -14,7 +14,6 @@ import os
 import re
 import secrets
 import shutil
-import socket
 import subprocess
 import sys
 import time
@@ -22,7 +21,7 @@ from pathlib import Path
 
 import httpx2 as httpx
 import pytest
-from service_support import scada_csv
+from service_support import free_port, scada_csv
 
 playwright_api = pytest.importorskip(
     "playwright.sync_api", reason="the browser tests need playwright (pip install -e '.[dev]')"
@@ -44,12 +43,6 @@ pytestmark = pytest.mark.skipif(
     "(apt-get install -y chromium); PUMPSCHED_CHROMIUM names another binary",
 )
 pytest_plugins = ["service_fixtures"]
-
-
-def free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Service:
