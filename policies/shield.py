@@ -556,9 +556,9 @@ class SafetyShield:
         # where one holds; every action only where a substitute may be needed (most of
         # the time none is: the rest of the table is never read).
         n, batch = model.n_actions, len(proposed)
-        everyone = np.arange(batch)
+        rows = np.arange(batch)
         alone = _outlook(model, level, demand_ahead, fresh, config, proposed[:, None])
-        parts = [(everyone, proposed[:, None], alone)]
+        parts = [(rows, proposed[:, None], alone)]
         unsafe_proposal = ~(alone.low_ok[:, 0] & alone.high_ok[:, 0])
         latched = np.flatnonzero((self._latch != _FREE) & ~unsafe_proposal)
         need = unsafe_proposal
@@ -581,7 +581,6 @@ class SafetyShield:
         outlook = _merged(batch, n, parts)
         safe = outlook.safe
         applied = proposed.copy()
-        rows = np.arange(len(proposed))
         proposed_safe = safe[rows, proposed]
         proposed_fresh = fresh[rows, proposed]
         step_minutes = model.step_seconds / 60.0
