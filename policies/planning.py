@@ -132,6 +132,7 @@ __all__ = [
     "PlantNow",
     "Recommendation",
     "Schedule",
+    "expected_demand_m3h",
     "load_planning_policy",
     "policy_schedule",
     "recommend",
@@ -540,8 +541,9 @@ def _check_problem(problem: ProblemConfig, model: PumpModel) -> None:
 
 
 # ---------------------------------------------------------------------- demand
-def _expected_demand(start: pd.Timestamp, steps: int, step_seconds: int) -> NDArray[np.float64]:
-    """The demand model's expectation (m³/h) for ``steps`` steps from ``start``."""
+def expected_demand_m3h(start: pd.Timestamp, steps: int, step_seconds: int) -> NDArray[np.float64]:
+    """The demand model's expectation (m³/h) for ``steps`` steps of ``step_seconds`` from
+    ``start``: what a schedule plans on when it is given no forecast."""
     times = pd.date_range(start, periods=steps, freq=pd.Timedelta(seconds=step_seconds))
     return default_demand_m3h(times, step_seconds, DemandConfig())
 
@@ -589,7 +591,7 @@ def _operator_at(
     """The emulation started at 00:00 of ``now``'s day and stepped to ``now``."""
     step = now.step_seconds
     midnight = now.time.normalize()
-    shape = _expected_demand(midnight, _SECONDS_PER_DAY // step, step)
+    shape = expected_demand_m3h(midnight, _SECONDS_PER_DAY // step, step)
     emulation = operator_for(engine, shape, config, seed=seed)
     emulation.start_day(_day_volume_m3(day_demand_m3h, step))
     before = int((now.time - midnight).total_seconds()) // step
@@ -609,7 +611,7 @@ def _day_table(
     """The demand of every step of ``day`` (m³/h): ``demand`` (from ``start``) where it
     covers the day, the demand model's expectation elsewhere."""
     per_day = _SECONDS_PER_DAY // step
-    table = _expected_demand(day, per_day, step).copy()
+    table = expected_demand_m3h(day, per_day, step).copy()
     offset = int((start - day).total_seconds()) // step  # step of the day where demand[0] is
     first, last = max(0, offset), min(per_day, offset + len(demand))
     if last > first:
@@ -824,7 +826,7 @@ def _horizon_demand(
     expectation; a longer one is cut.
     """
     if forecast is None:
-        return _expected_demand(start, steps, step)
+        return expected_demand_m3h(start, steps, step)
     values = forecast.per_step(step)
     if len(values) < steps:
         if strict:
@@ -835,7 +837,7 @@ def _horizon_demand(
                 f"{steps * step / 3600:g} h horizon; give at least "
                 f"{math.ceil(steps * step / (forecast.step_minutes * 60))}",
             )
-        rest = _expected_demand(start + pd.Timedelta(seconds=len(values) * step), steps, step)
+        rest = expected_demand_m3h(start + pd.Timedelta(seconds=len(values) * step), steps, step)
         values = np.concatenate((values, rest[: steps - len(values)]))
     return values[:steps].astype(np.float64)
 

@@ -16,7 +16,7 @@ anywhere else.
 from __future__ import annotations
 
 import math
-from datetime import datetime, timedelta
+from datetime import datetime
 from pathlib import Path
 from typing import Annotated
 
@@ -29,8 +29,8 @@ from pydantic import BaseModel, Field
 
 from app.api.deps import require
 from app.models import ApiKey
-from policies.planning import MAX_HORIZON_HOURS
-from simulator.demand import DemandConfig, default_demand_m3h
+from policies.planning import MAX_HORIZON_HOURS, expected_demand_m3h
+from simulator.hydraulics import EngineConfig
 
 __all__ = ["CSP", "STATIC_DIR", "ExpectedDemandOut", "router"]
 
@@ -54,7 +54,8 @@ _HEADERS = {
     "Referrer-Policy": "no-referrer",
     "Cache-Control": "no-cache",
 }
-_STEP_SECONDS = 60
+#: The engine's control step (s): the schedules plan in these steps.
+_STEP_SECONDS = EngineConfig().step_seconds
 _EARLIEST = datetime(1970, 1, 1)
 _LATEST = datetime(2200, 1, 1)
 
@@ -127,8 +128,7 @@ def expected_demand(
     (the last block may be shorter, up to the end of ``hours``)."""
     first = _plant_time(start)
     minutes = max(1, math.ceil(hours * 60 - 1e-9))
-    times = pd.date_range(first, periods=minutes, freq=timedelta(seconds=_STEP_SECONDS))
-    values = default_demand_m3h(times, _STEP_SECONDS, DemandConfig())
+    values = expected_demand_m3h(pd.Timestamp(first), minutes, _STEP_SECONDS)
     blocks = math.ceil(minutes / step_minutes)
     padded = np.full(blocks * step_minutes, np.nan)
     padded[:minutes] = values
