@@ -6,10 +6,12 @@ from __future__ import annotations
 import secrets
 import shutil
 import socket
+import subprocess
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from fastapi.testclient import TestClient
 from sqlalchemy import create_engine, make_url, text
@@ -27,6 +29,18 @@ from simulator.rewards import RewardConfig
 PG_ENV = "PUMPSCHED_TEST_DATABASE_URL"
 ACTIONS = ("NOP", "NP1", "NP2", "NP3", "NP4")
 SCADA_COLUMNS = ["timestamp", "tank_level_m", "demand_m3h", "flow_m3h", "pump", "power_kw"]
+
+
+def stop_process(process: subprocess.Popen[Any]) -> int:
+    """SIGTERM a service started as a process, wait up to 60 s, else kill it; its code."""
+    if process.poll() is None:
+        process.terminate()
+        try:
+            process.wait(60)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+    return process.returncode
 
 
 def free_port() -> int:

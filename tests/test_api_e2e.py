@@ -17,7 +17,7 @@ from pathlib import Path
 
 import httpx2 as httpx
 import torch
-from service_support import free_port, scada_csv
+from service_support import free_port, scada_csv, stop_process
 
 from policies.learners import Learner
 from simulator.files import file_sha256
@@ -55,15 +55,9 @@ class Service:
         return None
 
     def stop(self):
-        if self.process.poll() is None:
-            self.process.send_signal(signal.SIGTERM)
-            try:
-                self.process.wait(60)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
+        code = stop_process(self.process)
         self.log.close()
-        return self.process.returncode
+        return code
 
     def errors(self):
         return self.log_path.read_text()[-3000:]

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import httpx2 as httpx
 import pytest
-from service_support import free_port, scada_csv
+from service_support import free_port, scada_csv, stop_process
 
 playwright_api = pytest.importorskip(
     "playwright.sync_api", reason="the browser tests need playwright (pip install -e '.[dev]')"
@@ -91,13 +91,7 @@ class Service:
         return self.log_path.read_text()[-3000:]
 
     def stop(self):
-        if self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(60)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
+        stop_process(self.process)
         self.log.close()
 
 
