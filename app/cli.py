@@ -37,6 +37,7 @@ from simulator.replay import replay_schedule
 from simulator.rewards import REWARD_KINDS, RewardConfig
 from simulator.scada import ImportConfig, import_scada
 from simulator.schedule import parse_start, step_times
+from simulator.tariff import Tariff, parse_tariff
 from simulator.transitions import dataset_transitions
 
 __all__ = ["main"]
@@ -260,16 +261,15 @@ def _data_info(args: argparse.Namespace) -> None:
 
 
 # --------------------------------------------------------------------------- evaluate, report
-def _tariff(text: str | None) -> tuple[float, ...] | None:
-    """``--tariff``: 24 comma-separated prices per hour of day (€/kWh), checked by EvalConfig."""
+def _tariff(text: str | None) -> Tariff | None:
+    """``--tariff SPEC``: a :class:`~simulator.tariff.Tariff` (:func:`parse_tariff`)."""
+
     if text is None:
         return None
     try:
-        return tuple(float(part) for part in text.split(","))
-    except ValueError:
-        raise InputError(
-            f"--tariff {text!r}: give 24 comma-separated prices per hour of day (€/kWh)"
-        ) from None
+        return parse_tariff(text)
+    except InputError as exc:
+        raise InputError(f"--tariff: {exc}") from None
 
 
 def _eval_setup(args: argparse.Namespace) -> tuple[Dataset, Any, range | None]:
@@ -278,7 +278,7 @@ def _eval_setup(args: argparse.Namespace) -> tuple[Dataset, Any, range | None]:
     if args.days is not None and args.days < 1:
         raise InputError(f"--days {args.days}: give at least 1 (or leave it out: every day)")
     config = EvalConfig(split=None if args.period == "all" else args.period,
-                        tariff_eur_kwh=_tariff(args.tariff))  # fmt: skip
+                        tariff=_tariff(args.tariff))  # fmt: skip
     return read_dataset(args.data), config, None if args.days is None else range(args.days)
 
 
@@ -286,6 +286,7 @@ _EVAL_COLUMNS = (
     ("policy", "policy", "<24", "{}"),
     ("days", "days", ">4", "{}"),
     ("corrected_energy_kwh", "energy kWh", ">11", "{:,.0f}"),
+    ("corrected_cost_eur", "cost €", ">9", "{:,.0f}"),
     ("energy_vs_recorded_pct", "vs record %", ">11", "{:+.2f}"),
     ("kwh_per_m3", "kWh/m³", ">7", "{:.4f}"),
     ("violating_days", "violating d", ">11", "{}"),
@@ -367,8 +368,8 @@ def _evaluation_arguments(parser: argparse.ArgumentParser) -> None:
     """The policies, data, period, days and tariff of ``evaluate`` and ``report``."""
     parser.add_argument(
         "--policies", nargs="+", required=True, metavar="SPEC",
-        help="policies: recorded, operator, optimum, a policy.pt / simil.npz / run "
-        "directory, or shield:SPEC",
+        help="policies: recorded, operator, optimum, mpc (options mpc:flat, mpc:perfect), a "
+        "policy.pt / simil.npz / run directory, or shield:SPEC",
     )  # fmt: skip
     parser.add_argument("--data", required=True, metavar="DIR", help="data-set directory")
     parser.add_argument(
@@ -376,7 +377,12 @@ def _evaluation_arguments(parser: argparse.ArgumentParser) -> None:
         help="the period: eval (default), test, train or all",
     )  # fmt: skip
     parser.add_argument("--days", type=int, metavar="N", help="the first N days (default: all)")
-    parser.add_argument("--tariff", metavar="P0,…,P23", help="24 prices per hour of day (€/kWh)")
+    parser.add_argument(
+        "--tariff", metavar="SPEC",
+        help="the price of electricity: flat:0.25 (€/kWh), tou (the default day/night "
+        "tariff), tou:P0,…,P23 (or 168 values, Monday first), series:FILE.csv (€/MWh per "
+        "hour), or 24 prices per hour of day",
+    )  # fmt: skip
 
 
 # --------------------------------------------------------------------------- train
@@ -760,6 +766,8 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--json", action="store_true", help="print the summary as JSON")
     rep.set_defaults(handler=_report)
 
+    _forecast_parser(commands)
+
     show = data_commands.add_parser(
         "info", help="rows, action shares and constraint counts of a data set"
     )
@@ -768,6 +776,72 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("--json", action="store_true", help="print JSON")
     show.set_defaults(handler=_data_info)
     return parser
+
+
+# --------------------------------------------------------------------------- forecast
+def _forecast_train(args: argparse.Namespace) -> None:
+    from policies.forecast import DemandForecaster, ForecastConfig
+    from policies.mpc import FORECASTER_FILE
+
+    dataset = read_dataset(args.data)
+    out = Path(args.out) if args.out else Path(args.data) / FORECASTER_FILE
+    if out.exists() and not args.overwrite:
+        raise InputError(f"{out} exists: give --overwrite to replace it")
+    splits = [part.strip() for part in args.splits.split(",") if part.strip()]
+    t0 = time.perf_counter()
+    forecaster = DemandForecaster.fit_dataset(dataset, splits, ForecastConfig(seed=args.seed))
+    forecaster.save(out)
+    figures = {"forecaster": str(out), "fit_seconds": time.perf_counter() - t0, **forecaster.meta}
+    if args.json:
+        print(json.dumps(json_safe(figures), indent=2, default=str))
+    else:
+        print(
+            f"forecaster trained on {', '.join(splits)} in {figures['fit_seconds']:.1f} s → {out}"
+        )
+
+
+def _forecast_evaluate(args: argparse.Namespace) -> None:
+    from policies.forecast import DemandForecaster, evaluate_dataset
+    from policies.mpc import FORECASTER_FILE
+
+    dataset = read_dataset(args.data)
+    path = Path(args.forecaster) if args.forecaster else Path(args.data) / FORECASTER_FILE
+    forecaster = DemandForecaster.load(path)
+    result = evaluate_dataset(forecaster, dataset, args.period, hours=args.hours)
+    figures = result.as_dict()
+    if args.json:
+        print(json.dumps(json_safe(figures), indent=2, default=str))
+        return
+    print(f"{args.period}: {figures['origins']} forecasts of {args.hours:g} h from 00:00")
+    mape, naive = figures["mape_pct"], figures["naive_mape_pct"]
+    print(f"  MAPE (P50)      {mape:6.2f} %   seasonal naive {naive:6.2f} %")
+    pinball = ", ".join(f"P{round(float(q) * 100)} {v:.1f}" for q, v in figures["pinball"].items())
+    print(f"  pinball (m³/h)  {pinball}   naive as P50 {figures['naive_pinball_50']:.1f}")
+    print(f"  P10–P90 covers  {figures['coverage_pct']:.1f} % of the step means")
+
+
+def _forecast_parser(commands: Any) -> None:  # noqa: ANN401 - argparse's private subparsers type
+    fc = commands.add_parser(
+        "forecast", help="the demand forecaster (P10/P50/P90): train, evaluate"
+    )
+    sub = fc.add_subparsers(dest="forecast_command", required=True, metavar="COMMAND")
+    train = sub.add_parser("train", help="learn the quantile forecaster from a data set's demand")
+    train.add_argument("data", metavar="DIR", help="data-set directory")
+    train.add_argument(
+        "--splits", default="train", help="splits whose demand it learns from (default train)"
+    )
+    train.add_argument("--out", metavar="FILE", help="default DIR/forecaster.joblib")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--overwrite", action="store_true", help="replace an existing file")
+    train.add_argument("--json", action="store_true", help="print JSON")
+    train.set_defaults(handler=_forecast_train)
+    ev = sub.add_parser("evaluate", help="score it on a split against the seasonal-naive forecast")
+    ev.add_argument("data", metavar="DIR", help="data-set directory")
+    ev.add_argument("--forecaster", metavar="FILE", help="default DIR/forecaster.joblib")
+    ev.add_argument("--period", default="eval", choices=list(SPLITS))
+    ev.add_argument("--hours", type=float, default=24.0, help="lead of each forecast (h)")
+    ev.add_argument("--json", action="store_true", help="print JSON")
+    ev.set_defaults(handler=_forecast_evaluate)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

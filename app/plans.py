@@ -390,7 +390,7 @@ def compute_schedule(
                 request.horizon_hours,
                 _forecast(request),
                 _history(request),
-                request.tariff_eur_kwh,
+                request.checked_tariff(),
                 shield=False,  # the spec says it: shield:… when shielded
                 running_pump=request.running_pump,
                 terminal_level_m=request.terminal_level_m,

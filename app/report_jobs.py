@@ -37,6 +37,7 @@ from policies.catalog import (
     evaluate_spec,
 )
 from policies.evaluation import RECORDED, EvalConfig
+from policies.mpc import is_mpc_spec, mpc_options
 from simulator.dataset import MANIFEST_FILE, Dataset, read_dataset
 from simulator.errors import InputError
 from simulator.files import file_sha256
@@ -69,6 +70,12 @@ def _spec(session: Session, settings: Settings, ref: str, field: str) -> str:
             field, f"{field} {ref!r}: the optimum is the report's reference: set optimum: true"
         )
     if text in _BUILT_IN:
+        return prefix + text
+    if is_mpc_spec(text):
+        try:
+            mpc_options(text)
+        except InputError as exc:
+            raise FieldError(field, f"{field}: {exc}") from None
         return prefix + text
     try:
         row = crud.get_policy(session, text)
@@ -187,9 +194,8 @@ def prepare_report(session: Session, settings: Settings, report: Report) -> Prep
     row = session.get(DataSet, request.dataset_id)
     if row is None:
         raise InputError(f"data set {request.dataset_id} is no longer registered")
-    tariff = None if request.tariff_eur_kwh is None else tuple(request.tariff_eur_kwh)
     config = EvalConfig(split=None if request.period == "all" else request.period,
-                        tariff_eur_kwh=tariff)  # fmt: skip
+                        tariff=request.checked_tariff())  # fmt: skip
     days = None if request.days is None else range(request.days)
     folder = settings.resolve(row.path)
     return PreparedReport(report.id, request, specs, folder, row.sha256, config, days)

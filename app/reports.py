@@ -289,11 +289,13 @@ def _pm(stats: Mapping[str, float] | None) -> str:
 def _page(summary: Mapping[str, Any], folder: Path, title: str) -> str:
     policies = summary["policies"]
     has_gap = "optimum" in summary
+    has_cost = any("corrected_cost_eur" in p for p in policies.values())
     overview = _table(
         [
             "policy",
             "source",
             "energy kWh (corrected)",
+            *(["cost € (corrected)"] if has_cost else []),
             "vs real world %",
             "raw vs real world %",
             "kWh/m³",
@@ -310,6 +312,7 @@ def _page(summary: Mapping[str, Any], folder: Path, title: str) -> str:
                 name,
                 p["source"],
                 p["corrected_energy_kwh"],
+                *([p.get("corrected_cost_eur")] if has_cost else []),
                 p["energy_vs_recorded_pct"],
                 p["raw_energy_vs_recorded_pct"],
                 p["kwh_per_m3"],

@@ -24,7 +24,9 @@ from pydantic import (
 from app.models import Report, Schedule
 from app.schemas import JobState, ProgressOut
 from policies.planning import MAX_DEMAND_M3H, MAX_HISTORY_STEPS, MAX_HORIZON_HOURS
+from simulator.errors import InputError
 from simulator.network import NOP, NetworkConfig, TankConfig
+from simulator.tariff import Tariff
 
 __all__ = [
     "ACTIONS",
@@ -85,6 +87,57 @@ _FORECAST = (
     "demand ahead (m³/h) from the timestamp, one value per demand_step_minutes; value k "
     "holds over [t + k·step, t + (k + 1)·step)"
 )
+
+
+def _tariff_object(value: dict[str, Any] | None) -> dict[str, Any] | None:
+    """A tariff object is what :meth:`Tariff.from_dict` reads (checked here: a 422)."""
+    if value is not None:
+        try:
+            Tariff.from_dict(value)
+        except InputError as exc:
+            raise ValueError(str(exc)) from None
+    return value
+
+
+#: ``tariff``: a tariff object, as :meth:`simulator.tariff.Tariff.as_dict` writes it.
+TariffObject = Annotated[
+    dict[str, Any] | None,
+    AfterValidator(_tariff_object),
+    Field(
+        default=None,
+        description='the price of electricity: {"kind": "flat", "eur_kwh": 0.25}, {"kind": '
+        '"tou", "table_eur_kwh": [24 or 7×24 €/kWh, Monday first]} or {"kind": "series", '
+        '"prices_eur_mwh": [["2024-06-03T00:00", 81.2], …]} (hourly €/MWh); instead of '
+        "tariff_eur_kwh",
+        examples=[{"kind": "flat", "eur_kwh": 0.25}],
+    ),
+]
+
+
+class _TariffIn(BaseModel):
+    """The tariff fields of a request: ``tariff_eur_kwh`` (24 hourly prices) or ``tariff``."""
+
+    tariff_eur_kwh: list[PriceKwh] | None = Field(
+        default=None,
+        min_length=24,
+        max_length=24,
+        description="24 prices per kWh, one per clock hour, every day (a time-of-use tariff)",
+    )
+    tariff: TariffObject
+
+    @model_validator(mode="after")
+    def _one_tariff(self) -> _TariffIn:
+        if self.tariff is not None and self.tariff_eur_kwh is not None:
+            raise ValueError("give tariff or tariff_eur_kwh, not both")
+        return self
+
+    def checked_tariff(self) -> Tariff | None:
+        """The request's tariff, or ``None``."""
+        if self.tariff is not None:
+            return Tariff.from_dict(self.tariff)
+        if self.tariff_eur_kwh is not None:
+            return Tariff.time_of_use(self.tariff_eur_kwh)
+        return None
 
 
 class HistoryIn(BaseModel):
@@ -164,7 +217,7 @@ class RecommendationCreate(_PlantIn):
     )
 
 
-class ScheduleCreate(_PlantIn):
+class ScheduleCreate(_PlantIn, _TariffIn):
     """``POST /v1/schedules``: a plan from a start state over a horizon."""
 
     start: PlantTime = Field(
@@ -179,12 +232,6 @@ class ScheduleCreate(_PlantIn):
         allow_inf_nan=False,
         description="length (h), a whole number of minutes",
         examples=[24.0],
-    )
-    tariff_eur_kwh: list[PriceKwh] | None = Field(
-        default=None,
-        min_length=24,
-        max_length=24,
-        description="24 prices per kWh, one per clock hour: the cost (and the optimum's objective)",
     )
     terminal_level_m: LevelM | None = Field(
         default=None, description="optimum only: end at least at this level (m); default start"
@@ -324,7 +371,7 @@ class ScheduleOut(BaseModel):
     min_level_m: float
     max_level_m: float
     energy_kwh: float = Field(description="the engine's energy over the horizon (kWh)")
-    cost: float | None = Field(description="under tariff_eur_kwh (€), if given")
+    cost: float | None = Field(description="under the request's tariff (€), if given")
     pumped_m3: float
     demand_m3: float
     blocks: list[BlockOut] = Field(description="consecutive, tiling the horizon")
@@ -355,7 +402,7 @@ class ScheduleOut(BaseModel):
 
 
 # --------------------------------------------------------------------------- reports
-class ReportCreate(BaseModel):
+class ReportCreate(_TariffIn):
     """``POST /v1/reports``: compare policies on a period of a data set (a job)."""
 
     model_config = ConfigDict(extra="forbid")
@@ -375,9 +422,6 @@ class ReportCreate(BaseModel):
         default=None, ge=1, le=3660, description="the first N days of the period (default all)"
     )
     optimum: bool = Field(default=True, description="include the perfect-foresight optimum")
-    tariff_eur_kwh: list[PriceKwh] | None = Field(
-        default=None, min_length=24, max_length=24, description="24 prices (€/kWh), per hour"
-    )
     title: str | None = Field(default=None, max_length=200)
 
 

@@ -13,9 +13,13 @@ A *policy spec* is one of
 a path
     a learner artifact (``policy.pt``), a SIMIL k-NN policy (``simil.npz``) or a training
     run directory (its ``policy.pt``);
+``mpc``
+    the receding-horizon planner (:mod:`policies.mpc`): the optimum re-planned every hour
+    on the data set's demand forecaster, minimising the evaluation's tariff; ``mpc:flat``
+    minimises energy instead, ``mpc:perfect`` plans on the true demand;
 ``shield:SPEC``
-    SPEC (a learned policy, SIMIL or the operator emulation) behind the safety shield
-    (:class:`~policies.shield.SafetyShield`).
+    SPEC (a learned policy, SIMIL, the operator emulation or ``mpc``) behind the safety
+    shield (:class:`~policies.shield.SafetyShield`).
 
 :func:`evaluate_spec` evaluates one spec on days of a data set; :func:`describe_policy`
 gives a spec's provenance without evaluating it.
@@ -32,6 +36,7 @@ import numpy as np
 
 from policies.evaluation import RECORDED, EvalConfig, Evaluation, Policy, evaluate
 from policies.learners import Learner
+from policies.mpc import MPC, dataset_mpc, is_mpc_spec, mpc_options
 from policies.operator_policy import OperatorPolicy
 from policies.optimum import optimum_days
 from policies.pump_model import pump_model
@@ -103,7 +108,13 @@ def load_policy(spec: str) -> tuple[Policy | str, PolicyInfo]:
     """The policy of ``spec`` (a batched callable, or ``"recorded"``/``"optimum"``) and its
     provenance. ``InputError`` on an unknown name or an unreadable file."""
     spec = spec.strip()
+    if is_mpc_spec(spec):
+        mpc_options(spec)
+        return spec, PolicyInfo(spec, spec, MPC, "built-in")
     if spec.startswith(SHIELD_PREFIX):
+        if is_mpc_spec(spec.removeprefix(SHIELD_PREFIX).strip()):
+            mpc_options(spec.removeprefix(SHIELD_PREFIX).strip())
+            return spec, PolicyInfo(spec, spec, "shield", "built-in")
         inner, info = load_policy(spec.removeprefix(SHIELD_PREFIX))
         if isinstance(inner, str):
             raise InputError(f"policy {spec!r}: the shield wraps a deciding policy, not {inner!r}")
@@ -155,7 +166,7 @@ def evaluate_optimum(
     network = build_network(env.network)
     results = optimum_days(
         dataset, config.split, chosen, network=network, engine_config=env.engine,
-        problem=env.problem, tariff_per_kwh=config.tariff_eur_kwh,
+        problem=env.problem, tariff_per_kwh=config.tariff,
     )  # fmt: skip
     schedules = np.stack([r.schedule.plan.actions for r in results]).astype(np.int64)
     return evaluate(schedules, dataset, config, chosen, name=OPTIMUM)
@@ -165,6 +176,17 @@ def evaluate_spec(
     spec: str, dataset: Dataset, config: EvalConfig, days: Sequence[int] | None = None
 ) -> tuple[Evaluation, PolicyInfo]:
     """Evaluate the policy of ``spec`` on ``days`` of ``config.split``."""
+    inner = spec.strip().removeprefix(SHIELD_PREFIX)
+    if is_mpc_spec(inner):  # the planner forecasts from the data set it is evaluated on
+        problem = config.env.problem
+        planner = dataset_mpc(inner, dataset.frame, dataset.path, config.tariff, problem)
+        shielded = inner != spec.strip()
+        decide: Policy = (
+            SafetyShield(planner, pump_model(), problem=problem) if shielded else planner
+        )
+        name = SHIELD_PREFIX + inner if shielded else inner
+        info = PolicyInfo(spec, name, "shield" if shielded else MPC, "built-in")
+        return evaluate(decide, dataset, config, days, name=name), info
     policy, info = load_policy(spec)
     if policy == OPTIMUM:
         return evaluate_optimum(dataset, config, days), info

@@ -15,7 +15,6 @@ periodically (raw energy).
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -31,6 +30,7 @@ from simulator.dataset import Dataset
 from simulator.env import DayEpisodes, EnvConfig, PumpSchedulingVectorEnv
 from simulator.errors import InputError
 from simulator.network import build_network
+from simulator.tariff import Tariff
 
 __all__ = [
     "RECORDED",
@@ -109,24 +109,26 @@ class EvalConfig:
     env
         The environment (reward for the episode rewards, problem, engine, network); its
         ``split`` is replaced by ``split``.
-    tariff_eur_kwh
-        Price of electricity per hour of day, 24 values (€/kWh), or ``None`` (no cost
-        figures). The stored-water correction is priced at the cheapest hour.
+    tariff
+        The price of electricity (:class:`~simulator.tariff.Tariff`: flat, time of use or a
+        day-ahead price series; 24 prices per hour of day in €/kWh are taken as a time-of-use
+        tariff), or ``None`` (no cost figures). The stored-water correction is priced at the
+        day's cheapest price.
     """
 
     split: str | None = "eval"
     env: EnvConfig = field(default_factory=EnvConfig)
-    tariff_eur_kwh: tuple[float, ...] | None = None
+    tariff: Tariff | None = None
 
     def __post_init__(self) -> None:
-        if self.tariff_eur_kwh is not None:
-            prices = tuple(float(p) for p in self.tariff_eur_kwh)
-            if len(prices) != 24 or not all(math.isfinite(p) and p >= 0 for p in prices):
+        if self.tariff is not None and not isinstance(self.tariff, Tariff):
+            prices = np.asarray(self.tariff, dtype=float).reshape(-1)
+            if len(prices) != 24:
                 raise InputError(
-                    f"tariff: give 24 prices per hour of day in €/kWh, finite and >= 0 "
+                    f"tariff: give a Tariff or 24 prices per hour of day in €/kWh "
                     f"(got {len(prices)} values)"
                 )
-            object.__setattr__(self, "tariff_eur_kwh", prices)
+            object.__setattr__(self, "tariff", Tariff.time_of_use(prices))
 
 
 @dataclass(frozen=True)
@@ -282,8 +284,13 @@ def evaluate(
             [episodes.dates[d] for d in chosen], np.stack([episodes.demand(d) for d in chosen])
         )
     start_level = infos["tank_level_m"].astype(float)
-    prices = None if config.tariff_eur_kwh is None else np.asarray(config.tariff_eur_kwh)
     step_hours = env_config.engine.step_seconds / 3600.0
+    prices = None  # (days, steps) €/kWh of each step
+    if config.tariff is not None:
+        offsets = pd.to_timedelta(np.arange(steps) * env_config.engine.step_seconds, unit="s")
+        prices = np.stack(
+            [config.tariff.prices_eur_kwh(episodes.dates[d] + offsets) for d in chosen]
+        )
     cost = np.zeros(len(chosen))
     energy_before = np.zeros(len(chosen))
     two_pumps = np.zeros(len(chosen))
@@ -306,8 +313,7 @@ def evaluate(
         taken[:, t] = actions
         levels[:, t] = infos["tank_level_m"]
         if prices is not None:
-            hour = int(t * step_hours) % 24
-            cost += (infos["energy_kwh"] - energy_before) * prices[hour]
+            cost += (infos["energy_kwh"] - energy_before) * prices[:, t]
             energy_before = infos["energy_kwh"].astype(float)
     env.close()
     seconds = time.perf_counter() - t0
@@ -359,5 +365,5 @@ def evaluate(
         columns[f"share_{action}"] = 100.0 * action_steps[:, a] / steps
     if prices is not None:
         columns["cost_eur"] = cost
-        columns["corrected_cost_eur"] = cost + stored * refill * prices.min()
+        columns["corrected_cost_eur"] = cost + stored * refill * prices.min(axis=1)
     return Evaluation(label, config.split, pd.DataFrame(columns), seconds, levels, taken)

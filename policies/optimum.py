@@ -29,8 +29,9 @@ The dynamic programme
 ---------------------
 State at the start of block k: :math:`x = (h, p, S, q)` — tank level h on a grid over the
 whole tank (every ``level_step_m`` = 0.02 m), the running action p (0 = NOP), the set S of
-pumps that have run this operating day (a bit set, 2⁴ = 16 values; a pump running on
-over midnight counts as run on the new day too) and the quality flag q
+pumps started this operating day (a bit set, 2⁴ = 16 values; a pump running on over
+midnight was started the day before, so it may still be stopped and started once on the
+new day, as :func:`simulator.constraints.day_problems` counts starts) and the quality flag q
 (the level has been below the quality level today). An action a (0 = NOP, i = pump i) is
 allowed iff :math:`a = 0 \lor a = p \lor a \notin S` (each pump once a day; going on with
 the running pump is no new start). Over the block's steps t the model gives
@@ -44,7 +45,8 @@ with :math:`\pi_t` the tariff of step t's hour (1 without a tariff: energy), :ma
 1` when the step leaves :math:`[h_{safe} + m_s, h_{max} - m_o]` (the limits shrunk by
 safety margins against model error) and a penalty M (``penalty``) per such step. The
 block ends in :math:`h' = \Phi_k(h, a)`, :math:`q' = q \lor [\min_t h_t < h_{qual} - m_q]`,
-:math:`S' = S \cup \{a\} \setminus \{0\}`, :math:`p' = a`. The recursion is
+:math:`S' = S \cup \{a\} \setminus \{0\}` for a start (:math:`a \ne p`), else
+:math:`S' = S`, and :math:`p' = a`. The recursion is
 
 .. math::
 
@@ -80,7 +82,8 @@ start level) and checked day by day. If the re-simulation breaks a limit the mod
 day), the margins are doubled and the horizon solved again (``repair_attempts``); what is
 still broken is reported in :attr:`OptimumSchedule.violations`.
 
-Tariff: with ``tariff_per_kwh`` (24 prices per kWh, one per clock hour) :math:`\pi_t` is
+Tariff: with ``tariff_per_kwh`` (a :class:`~simulator.tariff.Tariff`: flat, time of use or
+a day-ahead price series; or 24 prices per kWh, one per clock hour) :math:`\pi_t` is
 the price of step t's hour and the DP minimises cost; without it, energy. The penalty M
 is then in currency; keep it far above a day's cost.
 """
@@ -118,18 +121,22 @@ from simulator.errors import InputError
 from simulator.hydraulics import EngineConfig, HydraulicEngine, Trace
 from simulator.network import build_network
 from simulator.problem import ProblemConfig, as_float_array
+from simulator.tariff import Tariff
 
 __all__ = [
+    "Band",
     "DayOptimum",
     "OptimumConfig",
     "OptimumSchedule",
     "Plan",
     "ScheduleBlock",
+    "TariffLike",
     "check_tariff",
     "optimum_days",
     "optimum_schedule",
     "plan_schedule",
     "schedule_policy",
+    "step_prices",
 ]
 
 _HOURS_PER_DAY = 24
@@ -218,10 +225,18 @@ class OptimumConfig:
         )
 
 
-def check_tariff(tariff_per_kwh: ArrayLike | None) -> NDArray[np.float64] | None:
-    """A time-of-use tariff: 24 prices per kWh (any currency), one per hour of the day."""
-    if tariff_per_kwh is None:
-        return None
+#: A tariff as the optimum takes it: a :class:`~simulator.tariff.Tariff`, or 24 prices per
+#: kWh (one per clock hour, every day), or ``None`` (minimise energy).
+TariffLike = Tariff | ArrayLike | None
+#: A checked tariff: a Tariff, 24 hourly prices or None.
+_Prices = Tariff | NDArray[np.float64] | None
+
+
+def check_tariff(tariff_per_kwh: TariffLike) -> _Prices:
+    """A tariff: a :class:`~simulator.tariff.Tariff` as it is, or 24 prices per kWh (any
+    currency), one per hour of the day, checked."""
+    if tariff_per_kwh is None or isinstance(tariff_per_kwh, Tariff):
+        return tariff_per_kwh
     prices = as_float_array(tariff_per_kwh, "tariff_per_kwh")
     if len(prices) != _HOURS_PER_DAY or (prices < 0).any():
         raise InputError(
@@ -232,10 +247,12 @@ def check_tariff(tariff_per_kwh: ArrayLike | None) -> NDArray[np.float64] | None
 
 
 # ---------------------------------------------------------------------- the horizon
-def _step_prices(times: pd.DatetimeIndex, tariff: NDArray[np.float64] | None) -> NDArray[Any]:
-    """The price of each step: the tariff of its clock hour (1 without a tariff)."""
+def step_prices(times: pd.DatetimeIndex, tariff: _Prices) -> NDArray[Any]:
+    """The price of each step: the tariff's price at its start (1 without a tariff)."""
     if tariff is None:
         return np.ones(len(times))
+    if isinstance(tariff, Tariff):
+        return tariff.prices_eur_kwh(times)
     prices: NDArray[Any] = tariff[np.asarray(times.hour)]
     return prices
 
@@ -246,7 +263,9 @@ class _Horizon:
 
     ``edges`` (K + 1,) are the step indices of the block boundaries; ``day_end`` marks
     the boundaries that are a midnight (not the start); ``demand``, ``price`` and
-    ``valid`` are ``(K, T)`` per step of each block, padded to the longest block.
+    ``valid`` are ``(K, T)`` per step of each block, padded to the longest block; so are
+    ``raise_m`` and ``lower_m``, the band's per-step raise of the lower and lowering of the
+    upper limit (m), which ``step_raise_m`` and ``step_lower_m`` hold per step ``(n,)``.
     """
 
     times: pd.DatetimeIndex
@@ -256,6 +275,10 @@ class _Horizon:
     price: NDArray[np.float64]
     valid: NDArray[np.float64]
     step_price: NDArray[np.float64]
+    raise_m: NDArray[np.float64]
+    lower_m: NDArray[np.float64]
+    step_raise_m: NDArray[np.float64]
+    step_lower_m: NDArray[np.float64]
 
     @property
     def blocks(self) -> int:
@@ -267,7 +290,8 @@ def _horizon(
     demand: NDArray[np.float64],
     step_seconds: int,
     config: OptimumConfig,
-    tariff: NDArray[np.float64] | None,
+    tariff: _Prices,
+    band: Band | None = None,
 ) -> _Horizon:
     n = len(demand)
     since_midnight = (start - start.normalize()).total_seconds()
@@ -286,20 +310,51 @@ def _horizon(
     edges = np.concatenate(([0], inner, [n])).astype(np.int64)
     day_end = (clock_index[edges] % per_day == 0) & (edges > 0)
     times = pd.date_range(start, periods=n, freq=pd.Timedelta(seconds=step_seconds))
-    step_price = _step_prices(times, tariff)
+    step_price = step_prices(times, tariff)
     lengths = np.diff(edges)
     width = int(lengths.max())
     k = len(lengths)
-    valid = np.zeros((k, width))
-    padded_demand = np.zeros((k, width))
-    padded_price = np.zeros((k, width))
+    step_raise = np.zeros(n) if band is None else band.raise_m
+    step_lower = np.zeros(n) if band is None else band.lower_m
+    padded = {name: np.zeros((k, width)) for name in ("valid", "demand", "price", "up", "down")}
     for b in range(k):
         span = slice(int(edges[b]), int(edges[b + 1]))
         m = int(lengths[b])
-        valid[b, :m] = 1.0
-        padded_demand[b, :m] = demand[span]
-        padded_price[b, :m] = step_price[span]
-    return _Horizon(times, edges, day_end, padded_demand, padded_price, valid, step_price)
+        padded["valid"][b, :m] = 1.0
+        padded["demand"][b, :m] = demand[span]
+        padded["price"][b, :m] = step_price[span]
+        padded["up"][b, :m] = step_raise[span]
+        padded["down"][b, :m] = step_lower[span]
+    return _Horizon(
+        times, edges, day_end, padded["demand"], padded["price"], padded["valid"], step_price,
+        padded["up"], padded["down"], step_raise, step_lower,
+    )  # fmt: skip
+
+
+@dataclass(frozen=True, eq=False)
+class Band:
+    r"""A per-step narrowing of the DP's level limits (m, each ``(n,)`` per engine step, ≥ 0).
+
+    Step t must keep :math:`h_t \ge h_{safe} + m_s + r_t` and
+    :math:`h_t \le h_{max} - m_o - l_t`, with :math:`r_t` = ``raise_m[t]`` and
+    :math:`l_t` = ``lower_m[t]``. The receding-horizon planner sets them to what the tank
+    would lose (or gain) more than planned if the demand came at its high (low) quantile
+    instead of the median (:mod:`policies.mpc`). Without a band both are 0.
+    """
+
+    raise_m: NDArray[np.float64]
+    lower_m: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        for name in ("raise_m", "lower_m"):
+            values = as_float_array(getattr(self, name), name)
+            if values.ndim != 1 or (values < 0).any():
+                raise InputError(f"band {name}: a one-dimensional array of finite values >= 0 (m)")
+            object.__setattr__(self, name, values)
+        if len(self.raise_m) != len(self.lower_m):
+            raise InputError(
+                f"band: raise_m has {len(self.raise_m)} values, lower_m {len(self.lower_m)}"
+            )
 
 
 # ---------------------------------------------------------------------- block transitions
@@ -328,8 +383,11 @@ def _transitions(
     price: NDArray[np.float64],
     valid: NDArray[np.float64],
     limits: _Limits,
+    raise_m: NDArray[np.float64],
+    lower_m: NDArray[np.float64],
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
-    """Every action over blocks, from the levels ``level_m`` (broadcast to ``(K, A, L)``).
+    """Every action over blocks, from the levels ``level_m`` (broadcast to ``(K, A, L)``);
+    ``raise_m`` and ``lower_m`` ``(K, T)`` narrow the limits per step (the band).
 
     Returns the end level (m), the priced energy (kWh × tariff), the steps outside the
     limits and whether the level fell below the quality level, each ``(K, A, L)``.
@@ -353,7 +411,9 @@ def _transitions(
         low = np.minimum(h, after)
         high = np.maximum(h, after)
         cost += (price[:, t, None, None] * hours) * power * v
-        outside += ((low < limits.low_m) | (high > limits.high_m)) * v
+        floor = limits.low_m + raise_m[:, t, None, None]
+        ceiling = limits.high_m - lower_m[:, t, None, None]
+        outside += ((low < floor) | (high > ceiling)) * v
         quality |= (low < limits.quality_m) & (v > 0)
         h = after
     return h, cost, outside, quality
@@ -464,15 +524,15 @@ def _prepare_demand(
 
 def _inputs(
     model: PumpModel,
-    state: PlantState,
+    state: PlantState | CheckedState,
     demand_m3h: ArrayLike,
     terminal_level_m: float | None,
-    tariff_per_kwh: ArrayLike | None,
+    tariff_per_kwh: TariffLike,
     demand_step_seconds: int | None,
     config: OptimumConfig,
-) -> tuple[CheckedState, NDArray[np.float64], float, NDArray[np.float64] | None]:
+) -> tuple[CheckedState, NDArray[np.float64], float, _Prices]:
     """The checked state, demand per engine step, terminal level (m) and tariff."""
-    checked = state.checked(model)
+    checked = state if isinstance(state, CheckedState) else state.checked(model)
     demand = _prepare_demand(demand_m3h, model.step_seconds, demand_step_seconds)
     hours = len(demand) * model.step_seconds / 3600.0
     if hours > config.max_horizon_hours + 1e-9:
@@ -491,13 +551,14 @@ def _inputs(
 
 def plan_schedule(
     model: PumpModel,
-    state: PlantState,
+    state: PlantState | CheckedState,
     demand_m3h: ArrayLike,
     *,
     terminal_level_m: float | None = None,
-    tariff_per_kwh: ArrayLike | None = None,
+    tariff_per_kwh: TariffLike = None,
     demand_step_seconds: int | None = None,
     config: OptimumConfig | None = None,
+    band: Band | None = None,
 ) -> Plan:
     """The DP's optimal schedule on the tabulated ``model`` (no EPANET run).
 
@@ -506,25 +567,33 @@ def plan_schedule(
     model
         The tabulated pump model (any network; a hand-made one in the tests).
     state
-        The plant at the horizon's start (:class:`~policies.pump_model.PlantState`).
+        The plant at the horizon's start (:class:`~policies.pump_model.PlantState`, or a
+        :class:`~policies.pump_model.CheckedState` as it is, e.g. whose running pump was
+        started the day before and so is not among the pumps started today).
     demand_m3h
         Demand forecast (m³/h), one value per engine step (``model.step_seconds``) or per
         ``demand_step_seconds``; its length sets the horizon (≤ ``max_horizon_hours``).
     terminal_level_m
         The horizon ends at or above this level (m); default: the start level.
     tariff_per_kwh
-        Optional 24 hourly prices per kWh: the objective becomes cost, not energy.
+        Optional tariff (a :class:`~simulator.tariff.Tariff` or 24 hourly prices per kWh):
+        the objective becomes cost, not energy.
     demand_step_seconds
         Spacing of ``demand_m3h`` (s) if it is not the engine step (e.g. 3600 for an
         hourly forecast; each value holds for its interval).
     config
         The DP's settings.
+    band
+        Optional per-engine-step narrowing of the level limits (:class:`Band`), e.g. the
+        receding-horizon planner's allowance for forecast error (:mod:`policies.mpc`).
     """
     config = config or OptimumConfig()
     checked, demand, terminal, tariff = _inputs(
         model, state, demand_m3h, terminal_level_m, tariff_per_kwh, demand_step_seconds, config
     )
-    return _solve(model, checked, demand, terminal, tariff, config)
+    if band is not None and len(band.raise_m) != len(demand):
+        raise InputError(f"band: {len(band.raise_m)} values for a horizon of {len(demand)} steps")
+    return _solve(model, checked, demand, terminal, tariff, config, band)
 
 
 def _solve(
@@ -532,11 +601,12 @@ def _solve(
     state: CheckedState,
     demand: NDArray[np.float64],
     terminal_m: float,
-    tariff: NDArray[np.float64] | None,
+    tariff: _Prices,
     config: OptimumConfig,
+    band: Band | None = None,
 ) -> Plan:
     t0 = clock.perf_counter()
-    horizon = _horizon(state.time, demand, model.step_seconds, config, tariff)
+    horizon = _horizon(state.time, demand, model.step_seconds, config, tariff, band)
     limits = _Limits.of(model, config)
     low, high = model.min_level_m, model.max_level_m
     count = max(2, round((high - low) / config.level_step_m) + 1)
@@ -548,8 +618,9 @@ def _solve(
 
     # --- block transitions from every grid level, all blocks at once
     end, cost, outside, quality = _transitions(
-        model, grid[None, None, :], horizon.demand, horizon.price, horizon.valid, limits
-    )
+        model, grid[None, None, :], horizon.demand, horizon.price, horizon.valid, limits,
+        horizon.raise_m, horizon.lower_m,
+    )  # fmt: skip
     cost = cost + penalty * outside
     left, weight = _interp_index(float(grid[0]), step, count, end)
 
@@ -561,6 +632,7 @@ def _solve(
     after: list[NDArray[np.float64]] = [value] * k_blocks
     a_index = np.arange(model.n_actions)[:, None, None, None]
     s_index = union[:, :, None, None]
+    s_same = np.arange(n_sets)[None, :, None, None]
     q_base = np.arange(2)[None, None, :, None]
     # V[p] = min(best action that starts no second run, going on with p): the actions
     # allowed from every p are NOP and the pumps not in S; p itself is allowed too.
@@ -575,7 +647,12 @@ def _solve(
         v1 = nxt[a_index, s_index, q_next, i0 + 1]
         total = cost[k][:, None, None, :] + v0 + w * (v1 - v0)  # (a, S, q, i)
         best_fresh = np.where(fresh, total, np.inf).min(axis=0)  # (S, q, i)
-        value = np.minimum(best_fresh[None], total)  # (p, S, q, i), p = a going on
+        # going on with p is no start: S stays (the same as S ∪ {p} unless p ran on over
+        # midnight, when it may still be stopped and started once today)
+        g0 = nxt[a_index, s_same, q_next, i0]
+        g1 = nxt[a_index, s_same, q_next, i0 + 1]
+        going_on = cost[k][:, None, None, :] + g0 + w * (g1 - g0)
+        value = np.minimum(best_fresh[None], going_on)  # (p, S, q, i)
         value[0] = best_fresh
 
     # --- forward pass from the true start level
@@ -593,13 +670,16 @@ def _solve(
             horizon.price[k : k + 1],
             horizon.valid[k : k + 1],
             limits,
+            horizon.raise_m[k : k + 1],
+            horizon.lower_m[k : k + 1],
         )
         ends, costs, outs, quals = e_k[0, :, 0], c_k[0, :, 0], o_k[0, :, 0], q_k[0, :, 0]
         i0k, wk = _interp_index(float(grid[0]), step, count, ends)
         q_next_k = np.where(quals, 1, int(met))
         nxt = after[k]
         a_all = np.arange(model.n_actions)
-        s_all = union[:, used]
+        s_all = union[:, used].copy()
+        s_all[p] = used  # going on with the running pump is no new start
         v0k = nxt[a_all, s_all, q_next_k, i0k]
         v1k = nxt[a_all, s_all, q_next_k, i0k + 1]
         scores = costs + penalty * outs + v0k + wk * (v1k - v0k)
@@ -645,7 +725,9 @@ def _model_feasible(
     """``(C,)``: the model trajectories ``levels`` (C, n + 1) keep every constraint."""
     low = np.minimum(levels[:, :-1], levels[:, 1:])
     high = np.maximum(levels[:, :-1], levels[:, 1:])
-    ok = np.asarray((low >= limits.low_m).all(axis=1) & (high <= limits.high_m).all(axis=1))
+    floor = limits.low_m + horizon.step_raise_m
+    ceiling = limits.high_m - horizon.step_lower_m
+    ok = np.asarray((low >= floor).all(axis=1) & (high <= ceiling).all(axis=1))
     ok &= levels[:, -1] >= target_m
     # every operating day that ends in the horizon must have gone below the quality level
     ends = horizon.edges[horizon.day_end].tolist()
@@ -870,7 +952,7 @@ def _resimulate(
     demand: NDArray[np.float64],
     engine: HydraulicEngine,
     limits: OperatingLimits,
-    tariff: NDArray[np.float64] | None,
+    tariff: _Prices,
     step_price: NDArray[np.float64],
 ) -> tuple[Trace, pd.DataFrame, list[str], float | None]:
     engine.reset(state.level_m)
@@ -885,7 +967,7 @@ def _optimum(
     state: CheckedState,
     demand: NDArray[np.float64],
     terminal_m: float,
-    tariff: NDArray[np.float64] | None,
+    tariff: _Prices,
     config: OptimumConfig,
     engine: HydraulicEngine,
 ) -> OptimumSchedule:
@@ -898,7 +980,7 @@ def _optimum(
         solve_seconds += plan.solve_seconds
         t0 = clock.perf_counter()
         trace, days, problems, cost = _resimulate(
-            plan, state, demand, engine, config.limits, tariff, _step_prices(plan.times, tariff)
+            plan, state, demand, engine, config.limits, tariff, step_prices(plan.times, tariff)
         )
         resim_seconds += clock.perf_counter() - t0
         # Repair only what the model thought it kept: an infeasible instance stays so.
@@ -928,7 +1010,7 @@ def optimum_schedule(
     demand_m3h: ArrayLike,
     *,
     terminal_level_m: float | None = None,
-    tariff_per_kwh: ArrayLike | None = None,
+    tariff_per_kwh: TariffLike = None,
     demand_step_seconds: int | None = None,
     config: OptimumConfig | None = None,
     network: NetworkSource = None,
@@ -950,7 +1032,8 @@ def optimum_schedule(
     terminal_level_m
         End the horizon at or above this level (m); default: the start level.
     tariff_per_kwh
-        Optional 24 hourly prices per kWh; the schedule then minimises cost.
+        Optional tariff (a Tariff or 24 hourly prices per kWh); the schedule then minimises
+        cost.
     demand_step_seconds
         Spacing of ``demand_m3h`` if it is not the engine step.
     config
@@ -1058,7 +1141,7 @@ def optimum_days(
     days: Sequence[int | str] | None = None,
     *,
     config: OptimumConfig | None = None,
-    tariff_per_kwh: ArrayLike | None = None,
+    tariff_per_kwh: TariffLike = None,
     network: NetworkSource = None,
     engine_config: EngineConfig | None = None,
     problem: ProblemConfig | None = None,

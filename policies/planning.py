@@ -95,12 +95,15 @@ from numpy.typing import ArrayLike, NDArray
 from policies.catalog import OPERATOR, OPTIMUM, SHIELD_PREFIX, PolicyInfo, load_policy
 from policies.evaluation import RECORDED
 from policies.learners import Learner
+from policies.mpc import KnownDemand, MPCPolicy, is_mpc_spec, mpc_options
 from policies.optimum import (
     OptimumConfig,
     OptimumSchedule,
     ScheduleBlock,
+    TariffLike,
     check_tariff,
     optimum_schedule,
+    step_prices,
 )
 from policies.pump_model import PlantState, PumpModel, pump_model
 from policies.shield import SafetyShield, ShieldConfig, ShieldVerdict, shield_verdict
@@ -118,6 +121,7 @@ from simulator.hydraulics import HydraulicEngine, StepResult, Trace
 from simulator.network import NOP, build_network
 from simulator.operator import OperatorConfig, OperatorEmulation
 from simulator.problem import ObservationTracker, ProblemConfig
+from simulator.tariff import Tariff
 
 __all__ = [
     "MAX_DEMAND_M3H",
@@ -153,7 +157,7 @@ MAX_DEMAND_M3H = 20_000.0
 OPTIMUM_RECOMMENDATION_HOURS = 24.0
 
 ScoreKind = Literal["q_value", "vote_share", "choice"]
-PolicyKind = Literal["learner", "simil", "operator", "optimum", "callable"]
+PolicyKind = Literal["learner", "simil", "operator", "optimum", "mpc", "callable"]
 BatchedPolicy = Callable[[NDArray[np.float32]], NDArray[np.int64]]
 _SECONDS_PER_DAY = 86_400
 
@@ -500,6 +504,8 @@ def load_planning_policy(spec: str) -> PlannedPolicy:
     default = ProblemConfig()
     if inner == OPTIMUM:
         return PlannedPolicy(text, name, "optimum", False, default, info)
+    if is_mpc_spec(inner):
+        return PlannedPolicy(text, name, "mpc", shielded, default, info)
     if inner == OPERATOR:
         return PlannedPolicy(text, name, "operator", shielded, default, info)
     owner = getattr(policy, "__self__", None)
@@ -519,6 +525,38 @@ def load_planning_policy(spec: str) -> PlannedPolicy:
     if isinstance(owner, SimilPolicy):
         return PlannedPolicy(text, name, "simil", shielded, owner.problem, info, simil=owner)
     raise PlanningInputError("policy", f"policy {spec!r}: not a policy that can plan")
+
+
+def _planner(
+    planned: PlannedPolicy,
+    start: pd.Timestamp,
+    forecast: DemandForecast | None,
+    tariff: Tariff | NDArray[np.float64] | None,
+    model: PumpModel,
+    demand: pd.Series | None = None,
+) -> MPCPolicy:
+    """The receding-horizon planner of an ``mpc`` spec for a plan from ``start``: it plans on
+    ``demand`` (the demand the schedule is simulated with: the request's forecast or the
+    demand model's expectation, every quantile the same), minimising ``tariff`` unless the
+    spec says ``flat``. ``mpc:perfect`` means nothing more here: the demand is known."""
+    options = mpc_options(planned.spec.removeprefix(SHIELD_PREFIX).strip())
+    if demand is None:
+        demand = pd.Series(dtype=float)
+    if isinstance(tariff, np.ndarray):
+        tariff = Tariff.time_of_use(tariff)
+    source = KnownDemand(demand) if len(demand) else _NoSource()
+    return MPCPolicy(
+        source, None if "flat" in options else tariff, model=model, problem=planned.problem
+    )
+
+
+class _NoSource:
+    """The source of a planner whose forecast is handed to :meth:`MPCPolicy.plan` directly."""
+
+    def forecast(
+        self, origins: Sequence[pd.Timestamp], steps: int, step_seconds: int
+    ) -> NDArray[np.float64]:
+        raise InputError("this planner plans only on the forecast it is given")
 
 
 def _planned(policy: str | PlannedPolicy | BatchedPolicy) -> PlannedPolicy:
@@ -754,6 +792,14 @@ def recommend(
         demand = _horizon_demand(now.time, steps, step, demand_forecast, strict=False)
         plan = optimum_schedule(now.plant_state(model), demand, model=model)
         proposed = int(plan.plan.actions[0])
+        scores = _one_hot(model, proposed)
+    elif planned.kind == "mpc":
+        planner = _planner(planned, now.time, demand_forecast, None, model)
+        steps = planner.horizon_steps(now.time)
+        demand = _horizon_demand(now.time, steps, step, demand_forecast, strict=False)
+        forecast = np.broadcast_to(demand, (3, steps))
+        checked = now.plant_state(model).checked(model)
+        proposed = int(planner.plan(checked, forecast, now.level_m).actions[0])
         scores = _one_hot(model, proposed)
     elif planned.kind == "operator":
         with HydraulicEngine(build_network()) as engine:
@@ -1070,7 +1116,7 @@ def policy_schedule(
     horizon_hours: float = 24.0,
     demand_forecast: DemandForecast | None = None,
     history: History | None = None,
-    tariff: Sequence[float] | None = None,
+    tariff: TariffLike = None,
     shield: bool = False,
     *,
     running_pump: str | None = None,
@@ -1099,8 +1145,8 @@ def policy_schedule(
     history
         The steps before ``start`` (for the observation stack and today's pumps).
     tariff
-        24 prices per kWh, one per clock hour: the schedule's cost (and the optimum's
-        objective).
+        A :class:`~simulator.tariff.Tariff` (or 24 prices per kWh, one per clock hour):
+        the schedule's cost, and the objective of ``optimum`` and ``mpc``.
     shield
         Run the policy behind the safety shield (as a ``shield:`` spec does); the optimum
         is never shielded (it keeps the limits by construction).
@@ -1157,7 +1203,7 @@ def _rollout(
     planned: PlannedPolicy,
     now: _Now,
     demand: NDArray[np.float64],
-    prices: NDArray[np.float64] | None,
+    prices: Tariff | NDArray[np.float64] | None,
     shielded: bool,
     model: PumpModel,
     engine: HydraulicEngine,
@@ -1173,7 +1219,12 @@ def _rollout(
     tables = {day: _day_table(day, now.time, demand, step) for day in days}
     emulation: OperatorEmulation | None = None
     decide: BatchedPolicy
-    if planned.kind == "operator":
+    if planned.kind == "mpc":
+        series = pd.Series(demand, index=times)
+        planner = _planner(planned, now.time, None, prices, model, series)
+        planner.start_days([now.time.normalize()])
+        decide = planner
+    elif planned.kind == "operator":
         emulation = _operator_at(now, engine, tables[days[0]])
         decide = _OperatorDecider(emulation, planned.problem)
     else:
@@ -1219,7 +1270,7 @@ def _rollout(
     end = times[-1] + pd.Timedelta(seconds=step)
     cost = None
     if prices is not None:
-        cost = float((trace.energy_kwh * prices[np.asarray(times.hour)]).sum())
+        cost = float((trace.energy_kwh * step_prices(times, prices)).sum())
     used_before = set(now.pumps_used_today) - {model.actions[now.running]}
     problems = day_problems(
         table, model.pump_names, end, limits, now.quality_met_today, used_before

@@ -75,7 +75,7 @@ def test_tariff_cost_by_hand(generated):
     schedule = np.zeros((1, STEPS), dtype=np.int64)
     schedule[0, 180:240] = 2
     prices = tuple(0.10 + 0.01 * h for h in range(24))
-    ev = evaluate(schedule, generated, EvalConfig(split="train", tariff_eur_kwh=prices), days=[0])
+    ev = evaluate(schedule, generated, EvalConfig(split="train", tariff=prices), days=[0])
     row = ev.days.iloc[0]
     assert row["energy_kwh"] > 0
     assert row["cost_eur"] == pytest.approx(row["energy_kwh"] * prices[3], rel=1e-9)
@@ -103,9 +103,9 @@ def test_a_learned_policy_is_run_batched(generated):
 
 def test_bad_requests_are_refused(generated):
     with pytest.raises(InputError, match="tariff"):
-        EvalConfig(tariff_eur_kwh=(0.1,) * 23)
+        EvalConfig(tariff=(0.1,) * 23)
     with pytest.raises(InputError, match="tariff"):
-        EvalConfig(tariff_eur_kwh=(float("nan"),) * 24)
+        EvalConfig(tariff=(float("nan"),) * 24)
     with pytest.raises(InputError, match="schedule has shape"):
         evaluate(np.zeros((2, 10), dtype=np.int64), generated, TRAIN, days=[0, 1])
     with pytest.raises(InputError, match="expected 'recorded'"):
