@@ -21,6 +21,7 @@ from policies.mpc import (
     mpc_options,
 )
 from policies.optimum import Band, OptimumConfig, plan_schedule
+from policies.planning import PlantNow, policy_schedule, recommend
 from policies.pump_model import PlantState, pump_model
 from policies.shield import SafetyShield
 from simulator.errors import InputError
@@ -120,3 +121,17 @@ def test_perfect_spec_through_the_catalog_and_the_cli(generated, capsys):
     assert "mpc:perfect" in out and "cost €" in out
     assert main(["evaluate", "--policies", "mpc:perfect", *args, "--tariff", "flat:250"]) == 2
     assert "did you give €/MWh" in capsys.readouterr().err
+
+
+def test_schedules_and_recommendations_with_mpc():
+    tou = Tariff.default_time_of_use()
+    plain = policy_schedule("mpc", "2024-06-05T05:00", 4.5, 6.0, tariff=tou)
+    assert plain.kind == "mpc" and not plain.violations
+    assert plain.cost == pytest.approx(
+        float((plain.trace.energy_kwh * tou.prices_eur_kwh(plain.times)).sum())
+    )
+    shielded = policy_schedule("shield:mpc:flat", "2024-06-05T05:00", 4.5, 6.0)
+    assert shielded.shielded and shielded.policy == "shield:mpc:flat"
+    state = PlantNow(pd.Timestamp("2024-06-05T05:00"), 3.1, 900.0, "NOP", None)
+    answer = recommend("mpc", state)
+    assert answer.kind == "mpc" and answer.action != "NOP"  # 15 min of NOP: below 3.05 m
