@@ -24,7 +24,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 from sqlalchemy import select
@@ -38,6 +38,7 @@ from app.models import Policy, Schedule
 from app.schemas_planning import RecommendationCreate, ScheduleCreate
 from app.settings import Settings
 from policies.catalog import OPERATOR, OPTIMUM, SHIELD_PREFIX
+from policies.mpc import is_mpc_spec, mpc_options
 from policies.planning import (
     DemandForecast,
     History,
@@ -55,6 +56,9 @@ from simulator.errors import HydraulicError, InputError
 from simulator.files import file_sha256
 from simulator.hydraulics import HydraulicEngine
 from simulator.network import build_network
+
+if TYPE_CHECKING:
+    from policies.forecast import DemandForecaster
 
 __all__ = [
     "BUILT_IN_POLICIES",
@@ -203,6 +207,7 @@ class PolicyCache:
         self.default_shielded = DEFAULT_SHIELDED
         self._model: PumpModel | None = None
         self._engines: queue.SimpleQueue[HydraulicEngine] = queue.SimpleQueue()
+        self._forecaster: tuple[tuple[object, ...], DemandForecaster] | None = None
 
     @contextmanager
     def engine(self) -> Iterator[HydraulicEngine]:
@@ -214,6 +219,28 @@ class PolicyCache:
             engine = HydraulicEngine(build_network())
         yield engine  # an engine whose run raised is dropped, not reused
         self._engines.put(engine)
+
+    def forecaster(self, settings: Settings) -> DemandForecaster | None:
+        """The demand forecaster schedules use without a forecast (``settings.forecaster_file``),
+        loaded once per file state; ``None`` if there is none. A broken file is a
+        :class:`ConflictError` (the service's configuration, not the request, is at fault)."""
+        path = settings.forecaster_file
+        if not path.is_file():
+            return None
+        stat = path.stat()
+        key = (str(path), stat.st_size, stat.st_mtime_ns)
+        with self._lock:
+            if self._forecaster is not None and self._forecaster[0] == key:
+                return self._forecaster[1]
+        from policies.forecast import DemandForecaster
+
+        try:
+            loaded = DemandForecaster.load(path)
+        except InputError as exc:
+            raise ConflictError(f"the service's demand forecaster cannot be used: {exc}") from exc
+        with self._lock:
+            self._forecaster = (key, loaded)
+        return loaded
 
     @property
     def model(self) -> PumpModel:
@@ -297,6 +324,15 @@ def resolve_policy(
     shielded = False
     if text is not None and text.startswith(SHIELD_PREFIX):
         text, shielded = text.removeprefix(SHIELD_PREFIX).strip(), True
+    if text is not None and is_mpc_spec(text):
+        try:
+            mpc_options(text)
+        except InputError as exc:
+            raise FieldError("policy", str(exc)) from None
+        if shield is not None:
+            shielded = shield
+        spec = (SHIELD_PREFIX if shielded else "") + text
+        return ResolvedPolicy(text, spec, shielded, None, None, False)
     if text in BUILT_IN_POLICIES:
         if shield is not None:
             shielded = shield
@@ -315,7 +351,7 @@ def resolve_policy(
         raise FieldError(
             "policy",
             f"policy {ref!r}: no such policy (GET /v1/policies lists them), and not one of "
-            f"{', '.join(BUILT_IN_POLICIES)}, shield:<id>",
+            f"{', '.join(BUILT_IN_POLICIES)}, mpc, shield:<id>",
         ) from None
     path = str(settings.resolve(row.path))
     spec = (SHIELD_PREFIX if shielded else "") + path
@@ -396,6 +432,7 @@ def compute_schedule(
                 terminal_level_m=request.terminal_level_m,
                 model=cache.model,
                 engine=engine,
+                forecaster=cache.forecaster(settings),
             )
     except PlanningInputError as exc:
         raise _field_error(exc) from exc

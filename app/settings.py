@@ -74,6 +74,11 @@ class Settings(BaseSettings):
     max_attempts: int = Field(default=3, ge=1, description="claims of a job before it fails")
     host: str = Field(default="127.0.0.1", description="address `serve` binds")
     port: int = Field(default=8000, ge=0, le=65535, description="port `serve` binds")
+    forecaster: Path | None = Field(
+        default=None,
+        description="demand forecaster (pumpsched forecast train) for schedules without a "
+        "forecast; default DATA_DIR/forecaster.joblib when it exists",
+    )
 
     @field_validator("api_keys", mode="before")
     @classmethod
@@ -110,6 +115,14 @@ class Settings(BaseSettings):
             self.database_url = f"sqlite:///{self.data_dir / 'pumpsched.db'}"
         self.database_url = normalise_database_url(self.database_url)
         return self
+
+    @property
+    def forecaster_file(self) -> Path:
+        """The demand forecaster schedules use when a request carries no forecast:
+        ``forecaster`` if set, else ``DATA_DIR/forecaster.joblib`` (used if it exists)."""
+        from policies.mpc import FORECASTER_FILE
+
+        return self.forecaster or self.data_dir / FORECASTER_FILE
 
     @property
     def datasets_dir(self) -> Path:

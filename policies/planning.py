@@ -86,7 +86,7 @@ import math
 import time as clock
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import pandas as pd
@@ -95,7 +95,7 @@ from numpy.typing import ArrayLike, NDArray
 from policies.catalog import OPERATOR, OPTIMUM, SHIELD_PREFIX, PolicyInfo, load_policy
 from policies.evaluation import RECORDED
 from policies.learners import Learner
-from policies.mpc import KnownDemand, MPCPolicy, is_mpc_spec, mpc_options
+from policies.mpc import ForecastSource, KnownDemand, MPCPolicy, is_mpc_spec, mpc_options
 from policies.optimum import (
     OptimumConfig,
     OptimumSchedule,
@@ -122,6 +122,9 @@ from simulator.network import NOP, build_network
 from simulator.operator import OperatorConfig, OperatorEmulation
 from simulator.problem import ObservationTracker, ProblemConfig
 from simulator.tariff import Tariff
+
+if TYPE_CHECKING:  # scikit-learn loads only where a learned forecast is used
+    from policies.forecast import DemandForecaster
 
 __all__ = [
     "MAX_DEMAND_M3H",
@@ -529,22 +532,23 @@ def load_planning_policy(spec: str) -> PlannedPolicy:
 
 def _planner(
     planned: PlannedPolicy,
-    start: pd.Timestamp,
-    forecast: DemandForecast | None,
     tariff: Tariff | NDArray[np.float64] | None,
     model: PumpModel,
     demand: pd.Series | None = None,
+    low: pd.Series | None = None,
+    high: pd.Series | None = None,
 ) -> MPCPolicy:
-    """The receding-horizon planner of an ``mpc`` spec for a plan from ``start``: it plans on
-    ``demand`` (the demand the schedule is simulated with: the request's forecast or the
-    demand model's expectation, every quantile the same), minimising ``tariff`` unless the
-    spec says ``flat``. ``mpc:perfect`` means nothing more here: the demand is known."""
+    """The receding-horizon planner of an ``mpc`` spec: it plans on ``demand`` (the
+    schedule's own: the request's forecast, the forecaster's P50 with its ``low`` P10 and
+    ``high`` P90, or the demand model's expectation), minimising ``tariff`` unless the spec
+    says ``flat``; without ``demand`` it plans only on what :meth:`MPCPolicy.plan` is given.
+    ``mpc:perfect`` means nothing more here: the demand is the schedule's."""
     options = mpc_options(planned.spec.removeprefix(SHIELD_PREFIX).strip())
-    if demand is None:
-        demand = pd.Series(dtype=float)
     if isinstance(tariff, np.ndarray):
         tariff = Tariff.time_of_use(tariff)
-    source = KnownDemand(demand) if len(demand) else _NoSource()
+    source: ForecastSource = (
+        _NoSource() if demand is None else KnownDemand(demand, low_m3h=low, high_m3h=high)
+    )
     return MPCPolicy(
         source, None if "flat" in options else tariff, model=model, problem=planned.problem
     )
@@ -794,7 +798,7 @@ def recommend(
         proposed = int(plan.plan.actions[0])
         scores = _one_hot(model, proposed)
     elif planned.kind == "mpc":
-        planner = _planner(planned, now.time, demand_forecast, None, model)
+        planner = _planner(planned, None, model)
         steps = planner.horizon_steps(now.time)
         demand = _horizon_demand(now.time, steps, step, demand_forecast, strict=False)
         forecast = np.broadcast_to(demand, (3, steps))
@@ -859,6 +863,43 @@ def recommend(
 
 
 # ---------------------------------------------------------------------- schedule
+def learned_demand(
+    forecaster: DemandForecaster,
+    start: pd.Timestamp,
+    steps: int,
+    step: int,
+    history: History | None,
+) -> NDArray[np.float64]:
+    """``(3, steps)`` demand per engine step from ``start``: the forecaster's P50, P90 and
+    P10 (the receding-horizon planner's plan, safety and overflow quantiles).
+
+    The forecaster reads the week before the forecast's origin (``start`` floored to its
+    step): the request's history demands where given, the demand model's expectation
+    elsewhere — the service keeps no demand history of its own. Beyond the forecaster's
+    horizon the expectation stands in.
+    """
+    grid = pd.Timedelta(minutes=forecaster.config.step_minutes)
+    origin = start.floor(grid)
+    lead = int((start - origin).total_seconds() // step)
+    before = round(8 * _SECONDS_PER_DAY / step)
+    first = origin - pd.Timedelta(seconds=before * step)
+    past = expected_demand_m3h(first, before + lead, step)
+    known = [] if history is None or history.demand_m3h is None else list(history.demand_m3h)
+    if known:
+        past[-len(known) :] = np.asarray(known[-len(past) :], dtype=np.float64)
+    times = pd.date_range(first, periods=len(past), freq=pd.Timedelta(seconds=step))
+    series = pd.Series(past, index=times).loc[: origin - pd.Timedelta(seconds=step)]
+    hours = forecaster.config.horizon_hours
+    issued = forecaster.predict(series, [origin], hours)
+    rows = [issued.per_step(q, step)[0, lead : lead + steps] for q in (0.5, 0.9, 0.1)]
+    ahead = np.stack(rows)
+    if ahead.shape[1] < steps:
+        tail_start = start + pd.Timedelta(seconds=ahead.shape[1] * step)
+        tail = expected_demand_m3h(tail_start, steps - ahead.shape[1], step)
+        ahead = np.concatenate((ahead, np.broadcast_to(tail, (3, len(tail)))), axis=1)
+    return ahead
+
+
 def _horizon_demand(
     start: pd.Timestamp,
     steps: int,
@@ -1125,6 +1166,7 @@ def policy_schedule(
     engine: HydraulicEngine | None = None,
     shield_config: ShieldConfig | None = None,
     optimum_config: OptimumConfig | None = None,
+    forecaster: DemandForecaster | None = None,
 ) -> Schedule:
     """The plan of ``policy`` from ``start`` over ``horizon_hours`` (see the module docstring).
 
@@ -1140,8 +1182,9 @@ def policy_schedule(
     horizon_hours
         Length (h), at most 48, a whole number of minutes.
     demand_forecast
-        Demand ahead from ``start`` (m³/h), covering the horizon; default the demand
-        model's expectation for those dates.
+        Demand ahead from ``start`` (m³/h), covering the horizon; without one the
+        ``forecaster``'s P50 (:func:`learned_demand`), else the demand model's expectation
+        for those dates.
     history
         The steps before ``start`` (for the observation stack and today's pumps).
     tariff
@@ -1158,6 +1201,9 @@ def policy_schedule(
         The pump table and an engine to reuse (reset here); defaults: the reference's.
     shield_config, optimum_config
         Settings of the shield and of the optimum's DP.
+    forecaster
+        The learned demand forecaster the plan uses when no ``demand_forecast`` is given;
+        ``mpc`` keeps its band from the P10 and P90.
 
     Raises
     ------
@@ -1173,6 +1219,17 @@ def policy_schedule(
     start_time = _check_time(start, "start", step)
     demand = _horizon_demand(start_time, steps, step, demand_forecast)
     source = "demand model" if demand_forecast is None else "forecast"
+    quantiles: NDArray[np.float64] | None = None
+    if demand_forecast is None and forecaster is not None:
+        # mpc plans on beyond the horizon: the forecast runs as far as it reaches
+        ahead_steps = steps + (planned.kind == "mpc") * round(_SECONDS_PER_DAY * 2 / step)
+        try:
+            quantiles = learned_demand(forecaster, start_time, ahead_steps, step, history)
+        except InputError as exc:
+            raise PlanningInputError(
+                "start", f"the demand forecaster cannot forecast: {exc}"
+            ) from exc
+        demand, source = quantiles[0, :steps].copy(), "forecaster"
     try:
         prices = check_tariff(tariff)
     except InputError as exc:
@@ -1192,7 +1249,7 @@ def policy_schedule(
             return _from_optimum(result, planned, source, clock.perf_counter() - t0)
         return _rollout(
             planned, now, demand, prices, shield or planned.shielded, model, runner,
-            shield_config, source, t0,
+            shield_config, source, t0, quantiles,
         )  # fmt: skip
     finally:
         if own_engine:
@@ -1210,8 +1267,11 @@ def _rollout(
     shield_config: ShieldConfig | None,
     source: str,
     t0: float,
+    quantiles: NDArray[np.float64] | None = None,
 ) -> Schedule:
-    """Roll ``planned`` out step by step in ``engine``."""
+    """Roll ``planned`` out step by step in ``engine``; ``mpc`` plans on ``quantiles``
+    (P50, P90, P10 from the start, at least the horizon long) where given, else on
+    ``demand``."""
     step = now.step_seconds
     steps = len(demand)
     times = pd.date_range(now.time, periods=steps, freq=pd.Timedelta(seconds=step))
@@ -1220,8 +1280,12 @@ def _rollout(
     emulation: OperatorEmulation | None = None
     decide: BatchedPolicy
     if planned.kind == "mpc":
-        series = pd.Series(demand, index=times)
-        planner = _planner(planned, now.time, None, prices, model, series)
+        if quantiles is None:
+            planner = _planner(planned, prices, model, pd.Series(demand, index=times))
+        else:
+            index = pd.date_range(now.time, periods=quantiles.shape[1], freq=f"{step}s")
+            median, high, low = (pd.Series(q, index=index) for q in quantiles)
+            planner = _planner(planned, prices, model, median, low, high)
         planner.start_days([now.time.normalize()])
         decide = planner
     elif planned.kind == "operator":

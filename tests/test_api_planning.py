@@ -15,6 +15,7 @@ from sqlalchemy import func, select
 from app.db import make_engine, make_sessionmaker, upgrade
 from app.models import Policy, Report, Schedule
 from app.worker import Worker
+from policies.forecast import DemandForecaster
 from policies.planning import PlantNow, load_planning_policy, recommend
 from policies.pump_model import pump_model
 
@@ -359,3 +360,27 @@ def test_the_openapi_document_lists_the_planning_routes(api):
     level = schema["RecommendationCreate"]["properties"]["tank_level_m"]
     assert (level["minimum"], level["maximum"]) == (0.0, 10.0)
     assert pd.Timestamp(schema["ScheduleCreate"]["properties"]["start"]["examples"][0])
+
+
+def test_mpc_schedules_with_a_tariff_object_and_the_services_forecaster(api, generated):
+    tou = {"kind": "tou", "table_eur_kwh": [0.2] * 6 + [0.32] * 16 + [0.2] * 2}
+    body = {**PLAN, "start": "2024-06-05T05:00:00", "horizon_hours": 4, "tariff": tou}
+    answer = api.post("/v1/schedules", "operate", json={**body, "policy": "shield:mpc"})
+    assert answer.status_code == 201, answer.text
+    plan = answer.json()
+    assert (plan["policy_name"], plan["kind"], plan["shielded"]) == ("shield:mpc", "mpc", True)
+    assert plan["demand_source"] == "demand model" and plan["constraints"]["violations"] == []
+    assert plan["cost"] > 0.2 * plan["energy_kwh"]  # 05:00–09:00: three hours at the day rate
+    # with a forecaster in the data dir, a request without a forecast plans on its P50
+    DemandForecaster.fit_dataset(generated).save(api.settings.data_dir / "forecaster.joblib")
+    answer = api.post("/v1/schedules", "operate", json={**body, "policy": "mpc:flat"})
+    assert answer.status_code == 201, answer.text
+    assert answer.json()["demand_source"] == "forecaster"
+    refused = api.post(
+        "/v1/schedules", "operate", json={**body, "tariff": {"kind": "flat", "eur_kwh": 250}}
+    )
+    assert any("did you give €/MWh" in m for _, m in errors_of(refused))
+    both = api.post("/v1/schedules", "operate", json={**body, "tariff_eur_kwh": [0.2] * 24})
+    assert any("not both" in m for _, m in errors_of(both))
+    unknown = api.post("/v1/schedules", "operate", json={**body, "policy": "mpc:hourly"})
+    assert any("unknown mpc option" in m for _, m in errors_of(unknown))
