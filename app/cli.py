@@ -225,7 +225,8 @@ def _data_transitions(args: argparse.Namespace) -> None:
     for kind in kinds:
         t0 = time.perf_counter()
         transitions = dataset_transitions(
-            dataset, kind, problem, RewardConfig(max_level_m=layout.tank_max_level_m),
+            dataset, kind, problem,
+            RewardConfig(max_level_m=layout.tank_max_level_m, tariff=_tariff(args.tariff)),
             tank_area_m2=layout.tank_area_m2,
         )  # fmt: skip
         path = transitions.save(args.directory)
@@ -653,6 +654,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="which reward (default both)",
     )  # fmt: skip
     trans.add_argument("--network", metavar="FILE.inp", help=network_help)
+    trans.add_argument(
+        "--tariff", metavar="SPEC",
+        help="price the rewards' energy term by this tariff (as evaluate's --tariff): "
+        "learners trained on them minimise cost; default energy",
+    )  # fmt: skip
     trans.add_argument("--json", action="store_true", help="print JSON")
     trans.set_defaults(handler=_data_transitions)
 

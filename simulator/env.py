@@ -201,6 +201,12 @@ class _Episode:
         history_actions, history_level = episodes.history(day)
         self.tracker.reset(episodes.dates[day], history_actions, history_level)
         self.t = 0
+        rewards = self.config.rewards
+        self.price_factor: list[float] | None = None
+        if rewards.tariff is not None:  # the energy term weighs power by the step's price
+            step = pd.Timedelta(seconds=self.config.engine.step_seconds)
+            times = pd.date_range(episodes.dates[day], periods=len(self.demand), freq=step)
+            self.price_factor = rewards.price_factors(times).tolist()
         self.previous = int(history_actions[-1]) if len(history_actions) else 0
         self.energy_kwh = 0.0
         self.pumped_m3 = 0.0
@@ -228,6 +234,7 @@ class _Episode:
                 result.tank_level_end_m,
                 result.overflow,
                 self.config.rewards,
+                None if self.price_factor is None else self.price_factor[self.t],
             )
             for name, kind in zip(REWARD_KINDS, self.kinds, strict=True)
         }

@@ -39,16 +39,18 @@ float64 operations in the same order and give the same numbers, bit for bit (tes
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
+import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 
 from simulator.constraints import OperatingLimits
 from simulator.errors import InputError, known_fields
 from simulator.network import TankConfig
 from simulator.problem import ActionContext, StepHistory, as_action_array, as_float_array
+from simulator.tariff import Tariff
 
 __all__ = [
     "REWARD_KINDS",
@@ -102,6 +104,12 @@ class RewardConfig:
         What one step of run time adds to P (1 per step).
     nop_accumulates
         Rewards under which NOP accumulates run time P (Π2 only; under Π1 NOP has P = 0).
+    tariff
+        With a :class:`~simulator.tariff.Tariff` the energy term prices the power: kW is
+        weighed by the step's price relative to the tariff's mean,
+        :math:`kW_n \\to kW_n \\, \\max(0, \\pi_t) / \\bar\\pi` (:meth:`price_factors`), so the
+        rewards favour cheap hours (cost instead of energy); a flat tariff changes nothing.
+        ``None`` (default): energy, the paper's rewards.
     """
 
     psi: float = 10.0
@@ -114,6 +122,7 @@ class RewardConfig:
     limits: OperatingLimits = field(default_factory=OperatingLimits)
     runtime_unit: float = 1.0
     nop_accumulates: tuple[str, ...] = ("pi2",)
+    tariff: Tariff | None = None
 
     def __post_init__(self) -> None:
         for name in (
@@ -132,6 +141,31 @@ class RewardConfig:
                 raise InputError(f"reward {name} is {value!r}: it must be non-negative")
         for kind in self.nop_accumulates:
             check_kind(kind)
+        if self.tariff is not None and not self.tariff_mean_eur_kwh > 0:
+            raise InputError(
+                f"reward tariff {self.tariff.name!r}: its mean price must be above 0 to weigh "
+                "the power by it"
+            )
+
+    @property
+    def tariff_mean_eur_kwh(self) -> float:
+        """The tariff's mean price (€/kWh): over the week table, or over the price series."""
+        tariff = self.tariff
+        if tariff is None:
+            return 1.0
+        if tariff.week_eur_kwh is not None:
+            return float(np.mean(tariff.week_eur_kwh))
+        assert tariff.series_eur_mwh is not None
+        return float(tariff.series_eur_mwh.mean()) / 1000.0
+
+    def price_factors(self, times: pd.DatetimeIndex) -> NDArray[np.float64]:
+        """The energy term's weight of each step starting at ``times``:
+        :math:`\\max(0, \\pi_t) / \\bar\\pi`, or 1 without a tariff."""
+        if self.tariff is None:
+            return np.ones(len(times))
+        prices = np.maximum(self.tariff.prices_eur_kwh(times), 0.0)
+        result: NDArray[np.float64] = prices / self.tariff_mean_eur_kwh
+        return result
 
     @property
     def safety_level_m(self) -> float:
@@ -155,7 +189,9 @@ class RewardConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data (JSON) of the configuration."""
-        return asdict(self)
+        data = asdict(replace(self, tariff=None))
+        data["tariff"] = None if self.tariff is None else self.tariff.as_dict()
+        return data
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> RewardConfig:
@@ -165,6 +201,8 @@ class RewardConfig:
             values["nop_accumulates"] = tuple(values["nop_accumulates"])
         if "limits" in values:
             values["limits"] = OperatingLimits(**dict(values["limits"]))
+        if values.get("tariff") is not None:
+            values["tariff"] = Tariff.from_dict(values["tariff"])
         return cls(**values)
 
 
@@ -197,12 +235,16 @@ def energy_term(
     flow_m3h: NDArray[np.float64],
     power_kw: NDArray[np.float64],
     config: RewardConfig,
+    price_factor: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
-    """The first term: Π1 :math:`\\exp(-kW_n/Q_n)`, Π2 :math:`-\\exp(-1/kW_n)`; 0 for NOP."""
+    """The first term: Π1 :math:`\\exp(-kW_n/Q_n)`, Π2 :math:`-\\exp(-1/kW_n)`; 0 for NOP.
+    ``price_factor`` weighs :math:`kW_n` per step (:meth:`RewardConfig.price_factors`)."""
     kind = check_kind(kind)
     running = action != 0
     qn = flow_m3h / config.flow_bound_m3h
     kwn = power_kw / config.power_bound_kw
+    if price_factor is not None:
+        kwn = kwn * price_factor
     term = np.zeros(len(action), dtype=np.float64)
     if kind == "pi1":
         # exp(1 / (−Qn/kWn)) = exp(−kWn/Qn); its limit for Qn → 0 is 0.
@@ -270,6 +312,7 @@ def reward(
     level_end_m: ArrayLike,
     overflow: ArrayLike | None = None,
     config: RewardConfig | None = None,
+    price_factor: ArrayLike | None = None,
 ) -> NDArray[np.float64]:
     """The reward of every step (float64), Π1 or Π2 (module doc).
 
@@ -294,6 +337,9 @@ def reward(
         level decides.
     config
         The constants (default :class:`RewardConfig`).
+    price_factor
+        ``(N,)`` weight of each step's power in the energy term
+        (:meth:`RewardConfig.price_factors`; default none: energy).
     """
     config = config or RewardConfig()
     kind = check_kind(kind)
@@ -310,7 +356,8 @@ def reward(
     quality = _bool_array(quality_met, "quality_met", n)
     flags = None if overflow is None else _bool_array(overflow, "overflow", n)
 
-    energy = energy_term(kind, a, flow, power, config)
+    factor = None if price_factor is None else as_float_array(price_factor, "price_factor", n)
+    energy = energy_term(kind, a, flow, power, config, factor)
     weight = constraint_weight(level_end, quality, flags, config)
     p = runtime_term(kind, a, runtime, config)
     omega = repeat_weight(a, previous, today, config)
@@ -327,6 +374,7 @@ def step_reward(
     level_end_m: float,
     overflow: bool | None = None,
     config: RewardConfig | None = None,
+    price_factor: float | None = None,
 ) -> float:
     """The reward of one step of an environment, equal bit for bit to :func:`reward`.
 
@@ -358,6 +406,8 @@ def step_reward(
     if action != 0:
         qn = flow / config.flow_bound_m3h
         kwn = power / config.power_bound_kw
+        if price_factor is not None:
+            kwn = kwn * np.float64(price_factor)
         if kind == "pi1":
             if qn > 0:
                 energy = np.exp(-kwn / qn)
@@ -392,6 +442,7 @@ def history_rewards(
     level_end_m: ArrayLike,
     overflow: ArrayLike | None = None,
     config: RewardConfig | None = None,
+    price_factor: ArrayLike | None = None,
 ) -> NDArray[np.float64]:
     """:func:`reward` of every step of a run, the past read off its :class:`StepHistory`."""
     n = len(history)
@@ -409,4 +460,5 @@ def history_rewards(
         level_end_m=level_end_m,
         overflow=overflow,
         config=config,
+        price_factor=price_factor,
     )

@@ -216,7 +216,7 @@ class Transitions:
             ("problem", problem_config, stored_problem),
             ("reward", reward_config, stored_reward),
         ):
-            if given is not None and given != stored:
+            if given is not None and given.to_dict() != stored.to_dict():
                 raise InputError(
                     f"transitions {path} were built with another {name} configuration: rebuild "
                     "them or load without one"
@@ -312,7 +312,10 @@ def build_transitions(
     level_end = step_end_levels(
         level, flow, demand, problem.step_seconds, area, problem.level_bounds_m
     )
-    r = history_rewards(kind, history, action, flow, power, level_end, config=rewards)
+    factor = None if rewards.tariff is None else rewards.price_factors(times)
+    r = history_rewards(
+        kind, history, action, flow, power, level_end, config=rewards, price_factor=factor
+    )
 
     n = len(frame)
     done = np.ones(n, dtype=bool)

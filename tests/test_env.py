@@ -17,6 +17,8 @@ from simulator.env import (
 from simulator.errors import InputError
 from simulator.generate import GenerateConfig, SensorNoiseConfig, generate_operation
 from simulator.problem import ProblemConfig
+from simulator.rewards import RewardConfig
+from simulator.tariff import Tariff
 from simulator.transitions import build_transitions
 
 QUIET = SensorNoiseConfig(level_std_m=0.0, flow_relative_std=0.0, demand_relative_std=0.0)
@@ -44,10 +46,13 @@ def test_it_is_registered_and_runs_on_generated_days_by_default():
     env.close()
 
 
+@pytest.mark.parametrize("priced", [False, True], ids=["energy", "cost"])
 @pytest.mark.parametrize("kind", ["pi1", "pi2"])
-def test_replaying_the_log_reproduces_the_offline_transitions(quiet_days, kind):
-    env = PumpSchedulingEnv(quiet_days, EnvConfig(reward=kind))
-    transitions = build_transitions(quiet_days, kind)
+def test_replaying_the_log_reproduces_the_offline_transitions(quiet_days, kind, priced):
+    # priced: the rewards weigh power by the default time-of-use tariff (cost, not energy)
+    rewards = RewardConfig(tariff=Tariff.default_time_of_use() if priced else None)
+    env = PumpSchedulingEnv(quiet_days, EnvConfig(reward=kind, rewards=rewards))
+    transitions = build_transitions(quiet_days, kind, reward_config=rewards)
     day = 1  # the second day: its 24 h windows reach into the first
     obs, _ = env.reset(options={"day": day})
     actions = env.recorded_actions

@@ -201,6 +201,7 @@ function fillPolicies(items) {
     select.append(
       h("option", { value: "operator", text: "operator emulation" }),
       h("option", { value: "shield:operator", text: "operator emulation behind the shield" }),
+      h("option", { value: "shield:mpc", text: "mpc: re-planned hourly on the forecast, behind the shield" }),
       h("option", { value: "optimum", text: "optimum (perfect foresight)" }),
     );
     select.value = [...select.options].some((o) => o.value === chosen) ? chosen : "";
