@@ -65,6 +65,8 @@ bench: $(STAMP) $(D3RLPY_STAMP) $(WORMS)/transitions-pi2.npz
 	$(BIN)/python benchmarks/bench_evaluation.py
 	$(BIN)/python benchmarks/bench_optimum.py
 	$(BIN)/python benchmarks/bench_api.py
+	$(BIN)/python benchmarks/bench_forecast.py
+	$(BIN)/python benchmarks/bench_mpc.py
 
 clean:
 	rm -rf $(VENV) $(D3RLPY_VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -235,10 +235,22 @@ class ModelForecast:
     def forecast(
         self, origins: Sequence[pd.Timestamp], steps: int, step_seconds: int
     ) -> NDArray[np.float64]:
-        hours = steps * step_seconds / 3600.0
-        issued = self.forecaster.predict(self.history_m3h, pd.DatetimeIndex(list(origins)), hours)
-        parts = [issued.per_step(q, step_seconds)[:, :steps] for q in self.quantiles]
-        return np.stack(parts, axis=1)
+        """Each forecast is issued at its origin floored to the forecaster's step (a re-plan
+        after a deviation falls between steps) and read from the origin on; it is cut
+        short where the forecaster's horizon ends."""
+        config = self.forecaster.config
+        times = pd.DatetimeIndex(list(origins))
+        issued_at = times.floor(pd.Timedelta(minutes=config.step_minutes))
+        lead = np.asarray((times - issued_at).total_seconds(), dtype=np.int64) // step_seconds
+        length = min(steps, round(config.horizon_hours * 3600 / step_seconds) - int(lead.max()))
+        hours = min(config.horizon_hours, (steps + int(lead.max())) * step_seconds / 3600.0)
+        issued = self.forecaster.predict(self.history_m3h, issued_at, hours)
+        out = np.empty((len(times), 3, length))
+        for j, q in enumerate(self.quantiles):
+            values = issued.per_step(q, step_seconds)
+            for b in range(len(times)):
+                out[b, j] = values[b, lead[b] : lead[b] + length]
+        return out
 
 
 def band_of(

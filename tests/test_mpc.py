@@ -11,8 +11,11 @@ import pytest
 from app.cli import main
 from policies.catalog import evaluate_optimum, evaluate_spec, load_policy
 from policies.evaluation import EvalConfig, evaluate
+from policies.forecast import DemandForecaster
 from policies.mpc import (
+    FORECASTER_FILE,
     KnownDemand,
+    ModelForecast,
     MPCConfig,
     MPCPolicy,
     band_of,
@@ -135,3 +138,28 @@ def test_schedules_and_recommendations_with_mpc():
     state = PlantNow(pd.Timestamp("2024-06-05T05:00"), 3.1, 900.0, "NOP", None)
     answer = recommend("mpc", state)
     assert answer.kind == "mpc" and answer.action != "NOP"  # 15 min of NOP: below 3.05 m
+
+
+@pytest.fixture(scope="module")
+def learned(generated):
+    return DemandForecaster.fit_dataset(generated)
+
+
+def test_a_replan_between_forecast_steps_reads_the_forecast_from_its_minute(generated, learned):
+    source = ModelForecast(learned, demand_series(generated.frame))
+    between = pd.Timestamp("2019-04-20 12:28")  # 13 min into the 12:15 step
+    on_grid = source.forecast([pd.Timestamp("2019-04-20 12:15")], 600, 60)
+    off_grid = source.forecast([between], 587, 60)
+    np.testing.assert_array_equal(off_grid[0], on_grid[0][:, 13:])
+    assert source.forecast([between], 2880, 60).shape == (1, 3, 2880 - 13)  # the 48 h end
+
+
+def test_the_learned_spec_forecasts_from_the_data_sets_forecaster(generated, learned):
+    learned.save(generated.path / FORECASTER_FILE)
+    try:
+        evaluation, info = evaluate_spec("shield:mpc", generated, TRAIN, [20])
+    finally:
+        (generated.path / FORECASTER_FILE).unlink()
+        (generated.path / (FORECASTER_FILE + ".json")).unlink()
+    assert info.name == "shield:mpc"
+    assert evaluation.totals()["minutes_below_safety"] == 0
