@@ -81,12 +81,20 @@ if TYPE_CHECKING:  # scikit-learn loads only where a learned forecast is used
     from policies.forecast import DemandForecaster
 
 __all__ = [
+    "FORECASTER_FILE",
     "MPC",
+    "MPC_OPTIONS",
+    "PLAN_DEFAULTS",
     "ForecastSource",
     "KnownDemand",
     "MPCConfig",
     "MPCPolicy",
     "ModelForecast",
+    "band_of",
+    "dataset_mpc",
+    "demand_series",
+    "is_mpc_spec",
+    "mpc_options",
 ]
 
 #: The policy id of the receding-horizon planner.
