@@ -75,10 +75,10 @@ policy is rolled out step by step in one step-wise EPANET engine
 :func:`~policies.optimum.optimum_schedule` instead (it ends at least at the start level
 unless ``terminal_level_m`` is given). The demand is the forecast (per
 ``step_minutes``, from ``start``, at least the horizon long) or else the demand model's
-expectation for those dates (:func:`~simulator.demand.default_demand_m3h`); given a learned ``forecaster``, a
-request without a forecast plans on its P50 instead (:func:`learned_demand`), and ``mpc``
-keeps its safety band from the P90 and P10. ``mpc`` re-plans every hour inside the
-rollout (:class:`~policies.mpc.MPCPolicy`). With
+expectation for those dates (:func:`~simulator.demand.default_demand_m3h`); given a
+learned ``forecaster``, a request without a forecast plans on its P50 instead
+(:func:`learned_demand`), and ``mpc`` keeps its safety band from the P90 and P10. ``mpc``
+re-plans every hour inside the rollout (:class:`~policies.mpc.MPCPolicy`). With
 ``shield`` (or a ``shield:`` spec) the policy runs behind a
 :class:`~policies.shield.SafetyShield` that looks ahead on the same demand (the shield's
 count of pumps used today starts empty at ``start``). The result: blocks (start, end,
