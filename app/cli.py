@@ -221,14 +221,13 @@ def _data_transitions(args: argparse.Namespace) -> None:
     dataset = read_dataset(args.directory, layout.actions, layout.tank_max_level_m)
     problem = ProblemConfig().for_layout(layout)
     kinds = list(REWARD_KINDS) if args.reward == "both" else [args.reward]
+    rewards = RewardConfig(max_level_m=layout.tank_max_level_m, tariff=_tariff(args.tariff))
     rows = []
     for kind in kinds:
         t0 = time.perf_counter()
         transitions = dataset_transitions(
-            dataset, kind, problem,
-            RewardConfig(max_level_m=layout.tank_max_level_m, tariff=_tariff(args.tariff)),
-            tank_area_m2=layout.tank_area_m2,
-        )  # fmt: skip
+            dataset, kind, problem, rewards, tank_area_m2=layout.tank_area_m2
+        )
         path = transitions.save(args.directory)
         reward = transitions.reward
         rows.append(
@@ -264,7 +263,6 @@ def _data_info(args: argparse.Namespace) -> None:
 # --------------------------------------------------------------------------- evaluate, report
 def _tariff(text: str | None) -> Tariff | None:
     """``--tariff SPEC``: a :class:`~simulator.tariff.Tariff` (:func:`parse_tariff`)."""
-
     if text is None:
         return None
     try:

@@ -108,13 +108,12 @@ def load_policy(spec: str) -> tuple[Policy | str, PolicyInfo]:
     """The policy of ``spec`` (a batched callable, or ``"recorded"``/``"optimum"``) and its
     provenance. ``InputError`` on an unknown name or an unreadable file."""
     spec = spec.strip()
-    if is_mpc_spec(spec):
-        mpc_options(spec)
-        return spec, PolicyInfo(spec, spec, MPC, "built-in")
+    unshielded = spec.removeprefix(SHIELD_PREFIX).strip()
+    if is_mpc_spec(unshielded):  # built from the data set it is evaluated on: evaluate_spec
+        mpc_options(unshielded)
+        kind = MPC if unshielded == spec else "shield"
+        return spec, PolicyInfo(spec, spec, kind, "built-in")
     if spec.startswith(SHIELD_PREFIX):
-        if is_mpc_spec(spec.removeprefix(SHIELD_PREFIX).strip()):
-            mpc_options(spec.removeprefix(SHIELD_PREFIX).strip())
-            return spec, PolicyInfo(spec, spec, "shield", "built-in")
         inner, info = load_policy(spec.removeprefix(SHIELD_PREFIX))
         if isinstance(inner, str):
             raise InputError(f"policy {spec!r}: the shield wraps a deciding policy, not {inner!r}")

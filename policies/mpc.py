@@ -238,7 +238,7 @@ class ModelForecast:
 
     forecaster: DemandForecaster
     history_m3h: pd.Series
-    quantiles: tuple[float, float, float] = (0.5, 0.9, 0.1)
+    quantiles: tuple[float, float, float] = field(default_factory=lambda: MPCConfig().quantiles)
 
     def forecast(
         self, origins: Sequence[pd.Timestamp], steps: int, step_seconds: int
@@ -344,7 +344,6 @@ class MPCPolicy:
         self._day_level = np.zeros(batch)
         self._plans: list[Plan | None] = [None] * batch
         self._plan_time = [pd.Timestamp(0)] * batch
-        self._last_replan = [pd.Timestamp(0)] * batch
         self.replans = np.zeros(batch, dtype=np.int64)
 
     def _decode(self, obs: NDArray[np.float32], name: str) -> NDArray[np.float64]:
@@ -426,7 +425,6 @@ class MPCPolicy:
                 due.append(b)
                 continue
             since = (now - self._plan_time[b]).total_seconds() / 60.0
-            since_replan = (now - self._last_replan[b]).total_seconds() / 60.0
             k = round(since / step_minutes)
             deviated = (
                 k >= 1 and int(plan.actions[min(k - 1, len(plan.actions) - 1)]) != previous[b]
@@ -434,7 +432,7 @@ class MPCPolicy:
             if (
                 since >= self.config.replan_minutes
                 or k >= len(plan.actions)
-                or (deviated and since_replan >= self.config.min_replan_minutes)
+                or (deviated and since >= self.config.min_replan_minutes)
             ):
                 due.append(b)
         if due:
@@ -446,7 +444,7 @@ class MPCPolicy:
                 state = self.state_of(b, times[b], float(level[b]), int(previous[b]))
                 ahead = forecasts[j][:, : steps[j]]
                 self._plans[b] = self.plan(state, ahead, float(self._day_level[b]))
-                self._plan_time[b] = self._last_replan[b] = times[b]
+                self._plan_time[b] = times[b]
                 self.replans[b] += 1
         actions = np.empty(batch, dtype=np.int64)
         for b in range(batch):

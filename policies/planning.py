@@ -102,7 +102,14 @@ from numpy.typing import ArrayLike, NDArray
 from policies.catalog import OPERATOR, OPTIMUM, SHIELD_PREFIX, PolicyInfo, load_policy
 from policies.evaluation import RECORDED
 from policies.learners import Learner
-from policies.mpc import ForecastSource, KnownDemand, MPCPolicy, is_mpc_spec, mpc_options
+from policies.mpc import (
+    ForecastSource,
+    KnownDemand,
+    MPCConfig,
+    MPCPolicy,
+    is_mpc_spec,
+    mpc_options,
+)
 from policies.optimum import (
     OptimumConfig,
     OptimumSchedule,
@@ -898,7 +905,8 @@ def learned_demand(
     series = pd.Series(past, index=times).loc[: origin - pd.Timedelta(seconds=step)]
     hours = forecaster.config.horizon_hours
     issued = forecaster.predict(series, [origin], hours)
-    rows = [issued.per_step(q, step)[0, lead : lead + steps] for q in (0.5, 0.9, 0.1)]
+    quantiles = MPCConfig().quantiles  # plan, safety, overflow
+    rows = [issued.per_step(q, step)[0, lead : lead + steps] for q in quantiles]
     ahead = np.stack(rows)
     if ahead.shape[1] < steps:
         tail_start = start + pd.Timedelta(seconds=ahead.shape[1] * step)
