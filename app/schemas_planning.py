@@ -125,6 +125,17 @@ class _TariffIn(BaseModel):
     )
     tariff: TariffObject
 
+    @field_validator("tariff_eur_kwh")
+    @classmethod
+    def _prices(cls, value: list[float] | None) -> list[float] | None:
+        """The prices as :meth:`Tariff.time_of_use` takes them (a 422 now, not a failed job)."""
+        if value is not None:
+            try:
+                Tariff.time_of_use(value)
+            except InputError as exc:
+                raise ValueError(str(exc)) from None
+        return value
+
     @model_validator(mode="after")
     def _one_tariff(self) -> _TariffIn:
         if self.tariff is not None and self.tariff_eur_kwh is not None:

@@ -343,6 +343,7 @@ def test_a_bad_report_is_422_naming_the_field_and_writes_nothing(api, dataset_id
         ({"policies": ["operator", "operator"]}, ("body", "policies", "1"), "distinct names"),
         ({"policies": []}, ("body", "policies"), "at least 1 item"),
         ({"period": "winter"}, ("body", "period"), "Input should be 'eval'"),
+        ({"tariff_eur_kwh": [50.0] * 24}, ("body", "tariff_eur_kwh"), "did you give €/MWh"),
     ]
     for change, loc, message in cases:
         found = errors_of(api.post("/v1/reports", json={**base, **change}))
