@@ -149,14 +149,8 @@ class RewardConfig:
 
     @property
     def tariff_mean_eur_kwh(self) -> float:
-        """The tariff's mean price (€/kWh): over the week table, or over the price series."""
-        tariff = self.tariff
-        if tariff is None:
-            return 1.0
-        if tariff.week_eur_kwh is not None:
-            return float(np.mean(tariff.week_eur_kwh))
-        assert tariff.series_eur_mwh is not None
-        return float(tariff.series_eur_mwh.mean()) / 1000.0
+        """The tariff's mean price (€/kWh, :attr:`Tariff.mean_eur_kwh`); 1 without one."""
+        return 1.0 if self.tariff is None else self.tariff.mean_eur_kwh
 
     def price_factors(self, times: pd.DatetimeIndex) -> NDArray[np.float64]:
         """The energy term's weight of each step starting at ``times``:

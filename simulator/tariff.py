@@ -513,6 +513,14 @@ class Tariff:
         assert self._series_eur_kwh is not None
         return float(self._series_eur_kwh.min())
 
+    @property
+    def mean_eur_kwh(self) -> float:
+        """The mean price (€/kWh): over the week's 168 hours, or over the series' hours."""
+        if self.week_eur_kwh is not None:
+            return float(self.week_eur_kwh.mean())
+        assert self._series_eur_kwh is not None
+        return float(self._series_eur_kwh.mean())
+
     # ---------------------------------------------------------------- serialisation
     def as_dict(self) -> dict[str, Any]:
         """A JSON-able dict, the inverse of :meth:`from_dict`.

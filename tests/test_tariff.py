@@ -512,3 +512,12 @@ def test_read_csv_empty_header_only_and_missing_files(tmp_path):
     with pytest.raises(InputError) as excinfo:
         Tariff.read_csv(missing)
     assert _message(excinfo) == f"{missing}: no such price-series file"
+
+
+def test_the_mean_price_of_each_kind_by_hand():
+    assert Tariff.flat(0.25).mean_eur_kwh == pytest.approx(0.25)
+    week = (5 * 16 * 0.32 + (168 - 5 * 16) * 0.20) / 168
+    assert Tariff.default_time_of_use().mean_eur_kwh == pytest.approx(week)
+    hours = pd.date_range("2024-06-03", periods=3, freq="h")
+    series = Tariff.series(pd.Series([80.0, -20.0, 120.0], index=hours))
+    assert series.mean_eur_kwh == pytest.approx(0.060)
