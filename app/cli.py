@@ -32,6 +32,7 @@ from simulator.files import json_safe, write_atomically
 from simulator.generate import GenerateConfig, generate_dataset
 from simulator.hydraulics import HydraulicEngine
 from simulator.network import PlantLayout, resolve_network, write_network
+from simulator.objective import OBJECTIVE_KINDS
 from simulator.problem import ProblemConfig
 from simulator.replay import replay_schedule
 from simulator.rewards import REWARD_KINDS, RewardConfig
@@ -216,9 +217,71 @@ def _layout(network: str | None) -> PlantLayout:
     return PlantLayout.from_network(resolve_network(network))
 
 
+def _objective_transitions(args: argparse.Namespace, dataset: Dataset, layout: PlantLayout) -> None:
+    """``data transitions --reward energy|cost``: the decision sets, played and saved."""
+    from policies.collection import (
+        CollectionConfig,
+        build_decision_sets,
+        objective_config,
+        save_decision_sets,
+    )
+    from simulator.decisions import DecisionConfig
+
+    decision = DecisionConfig(decision_minutes=args.decision_minutes).for_layout(layout)
+    collection = CollectionConfig(
+        sets=tuple(s.strip() for s in args.sets.split(",") if s.strip()),
+        copies=args.copies, epsilon=args.epsilon, seed=args.seed,
+    )  # fmt: skip
+    objective = objective_config(args.reward, _tariff(args.tariff))
+    t0 = time.perf_counter()
+    bars: dict[str, tqdm[Any]] = {}
+
+    def progress(phase: str, done: int, total: int) -> None:
+        bar = bars.get(phase)
+        if bar is None:
+            bar = bars[phase] = tqdm(total=total, desc=phase, unit="min", disable=None,
+                                     file=sys.stderr)  # fmt: skip
+        bar.n = done
+        bar.refresh()
+        if done >= total:
+            bar.close()
+
+    transitions, eta = build_decision_sets(dataset, decision, objective, collection, progress)
+    path = save_decision_sets(args.directory, transitions, eta, collection)
+    row = {
+        "reward": args.reward,
+        "path": str(path),
+        "decision_minutes": decision.decision_minutes,
+        "transitions": len(transitions),
+        "sets": transitions.source_rows(),
+        "days": int(transitions.done.sum()),
+        "reward_mean": float(transitions.reward.mean()),
+        "reward_min": float(transitions.reward.min()),
+        "seconds": round(time.perf_counter() - t0, 1),
+    }
+    if args.json:
+        print(json.dumps(json_safe([row]), indent=2))
+        return
+    sets = ", ".join(f"{name} {rows:,}" for name, rows in row["sets"].items())
+    print(
+        f"{row['reward']}: {row['transitions']:,} decisions every {row['decision_minutes']} min "
+        f"({sets}; {row['days']:,} days), reward mean {row['reward_mean']:.4f}, min "
+        f"{row['reward_min']:.1f} → {row['path']} ({row['seconds']} s)"
+    )
+
+
 def _data_transitions(args: argparse.Namespace) -> None:
     layout = _layout(args.network)
     dataset = read_dataset(args.directory, layout.actions, layout.tank_max_level_m)
+    if args.reward in OBJECTIVE_KINDS:
+        _objective_transitions(args, dataset, layout)
+        return
+    for name, default in (("decision_minutes", 15), ("copies", 8), ("epsilon", 0.2)):
+        if getattr(args, name) != default:
+            raise InputError(
+                f"--{name.replace('_', '-')} is for the objective rewards (energy, cost); the "
+                "paper's rewards decide every minute on the recorded days"
+            )
     problem = ProblemConfig().for_layout(layout)
     kinds = list(REWARD_KINDS) if args.reward == "both" else [args.reward]
     rewards = RewardConfig(max_level_m=layout.tank_max_level_m, tariff=_tariff(args.tariff))
@@ -441,7 +504,12 @@ def _train(args: argparse.Namespace) -> None:
         eval_every=args.eval_every, eval_days=args.eval_days, rho=args.rho,
         k=_k_option(args.k), k_candidates=_k_candidates(args.k_candidates),
         k_days=args.k_days, subsample=args.subsample, fbc_quantile=args.fbc_quantile,
-        behaviour_steps=args.behaviour_steps,
+        behaviour_steps=args.behaviour_steps, decision_minutes=args.decision_minutes,
+        n_step=args.n_step,
+        sets=tuple(s.strip() for s in (args.sets or "").split(",") if s.strip()),
+        learning_rate=args.learning_rate, batch_size=args.batch_size,
+        target_tau=args.target_tau, target_update_interval=args.target_update_interval,
+        encoder=args.encoder,
     )  # fmt: skip
     phases = _PhaseBars()
     logger = logging.getLogger("policies.training")
@@ -643,14 +711,37 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             "Build (observation stack, action, reward, next stack, done) arrays of a data set "
             "for reward Π1 (pi1), Π2 (pi2) or both, and save them as transitions-<reward>.npz "
-            "in the data-set directory."
+            "in the data-set directory. With the objective reward (energy, or cost under "
+            "--tariff) the transitions are decisions every --decision-minutes of the sets "
+            "--sets: the operators' recorded days, the operator emulation with random "
+            "perturbations played in the simulator (--copies, --epsilon) and the SIMIL k-NN "
+            "imitation played in the simulator."
         ),
     )
     trans.add_argument("directory", metavar="DIR", help="data-set directory")
     trans.add_argument(
-        "--reward", choices=[*REWARD_KINDS, "both"], default="both",
-        help="which reward (default both)",
+        "--reward", choices=[*REWARD_KINDS, *OBJECTIVE_KINDS, "both"], default="both",
+        help="which reward: pi1, pi2, both (default), or the objective energy or cost",
     )  # fmt: skip
+    trans.add_argument(
+        "--decision-minutes", type=int, default=15, metavar="N",
+        help="objective rewards: minutes between decisions (default 15)",
+    )  # fmt: skip
+    trans.add_argument(
+        "--sets", default="operators,perturbed,simil", metavar="LIST",
+        help="objective rewards: which sets (default operators,perturbed,simil)",
+    )  # fmt: skip
+    trans.add_argument(
+        "--copies", type=int, default=8, metavar="K",
+        help="objective rewards: perturbed plays of every training day (default 8)",
+    )  # fmt: skip
+    trans.add_argument(
+        "--epsilon", type=float, default=0.2, metavar="E",
+        help="objective rewards: chance of a random action at a decision (default 0.2)",
+    )  # fmt: skip
+    trans.add_argument(
+        "--seed", type=int, default=0, metavar="S", help="objective rewards: seed of the plays"
+    )
     trans.add_argument("--network", metavar="FILE.inp", help=network_help)
     trans.add_argument(
         "--tariff", metavar="SPEC",
@@ -679,7 +770,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="dqn, ddqn, rem, bcq, bc (behaviour cloning), fbc (filtered BC), topr "
         "(tapered off-policy REINFORCE) or simil-rem (SIMIL + REM)",
     )  # fmt: skip
-    tr.add_argument("--reward", default="pi1", help="pi1 (efficiency) or pi2 (electricity)")
+    tr.add_argument(
+        "--reward", default="pi1",
+        help="pi1 (efficiency) or pi2 (electricity), the paper's; energy or cost, the "
+        "objective decision problem",
+    )  # fmt: skip
     tr.add_argument(
         "--replay", default="uniform", metavar="NAME",
         help=(
@@ -736,6 +831,28 @@ def build_parser() -> argparse.ArgumentParser:
         "--behaviour-steps", type=int, default=0, metavar="N",
         help="topr: updates of the BC model giving the behaviour policy (default 0: --steps)",
     )  # fmt: skip
+    tr.add_argument(
+        "--decision-minutes", type=int, metavar="N",
+        help="energy/cost: minutes between decisions (default: the transitions', built at 15)",
+    )  # fmt: skip
+    tr.add_argument(
+        "--n-step", type=int, metavar="N", help="energy/cost: n-step returns (default 4)"
+    )
+    tr.add_argument(
+        "--sets", metavar="LIST",
+        help="energy/cost: the sets to learn from (default all: operators,perturbed,simil)",
+    )  # fmt: skip
+    tr.add_argument("--learning-rate", type=float, metavar="LR", help="Adam step size")
+    tr.add_argument("--batch-size", type=int, metavar="B", help="transitions per update")
+    tr.add_argument(
+        "--target-tau", type=float, metavar="TAU",
+        help="soft target updates by TAU after every update (0: hard copies)",
+    )  # fmt: skip
+    tr.add_argument(
+        "--target-update-interval", type=int, metavar="C",
+        help="hard target copies every C updates (the paper: 12000)",
+    )  # fmt: skip
+    tr.add_argument("--encoder", choices=["lstm", "mlp"], help="network body (default lstm)")
     tr.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
     tr.add_argument("--json", action="store_true", help="print the summary as JSON")
     tr.set_defaults(handler=_train)

@@ -55,6 +55,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "LEARNING_CURVES",
+    "OBJECTIVE_ALGOS",
     "PAPER_ALGOS",
     "PAPER_REWARDS",
     "SAMPLING_ALGOS",
@@ -63,6 +64,9 @@ __all__ = [
     "experiment_markdown",
     "mean_curve",
     "mean_std",
+    "objective_markdown",
+    "objective_runs",
+    "objective_table",
     "paper_runs",
     "rho_table",
     "sampling_markdown",
@@ -430,6 +434,151 @@ def paper_runs(
     return runs
 
 
+#: The learners of the objective grid and its reward.
+OBJECTIVE_ALGOS: tuple[str, ...] = ("rem", "bcq", "simil-rem")
+OBJECTIVE_JSON, OBJECTIVE_MD = "objective.json", "objective.md"
+
+
+def objective_runs(
+    algos: Sequence[str],
+    seeds: int,
+    steps: int,
+    reward: str = "energy",
+    log_every: int | None = None,
+    checkpoint_every: int | None = None,
+    **settings: Any,  # noqa: ANN401 - TrainConfig fields of several types
+) -> list[Run]:
+    """The objective grid: ``ALGO-REWARD-sSEED`` for every algorithm × seed, with the
+    training settings ``settings`` (fields of :class:`~policies.training.TrainConfig`:
+    ``n_step``, ``target_tau`` … ; None keeps the objective defaults)."""
+    from app.sweeps import Run
+    from policies.training import DECISION_ALGORITHMS
+
+    unknown = [a for a in algos if a not in DECISION_ALGORITHMS]
+    if unknown or not algos:
+        raise InputError(
+            f"--algos {','.join(algos)!r}: expected names among {', '.join(DECISION_ALGORITHMS)}"
+        )
+    base = replace(_base_config(steps, log_every, checkpoint_every), reward=reward, **settings)
+    return [
+        Run(
+            f"{algo}-{reward}-s{seed}",
+            replace(base, algo=algo, seed=seed, rho=0.1 if algo == "simil-rem" else MAIN_RHO),
+            {"group": "objective", "algo": algo, "reward": reward},
+        )
+        for algo in algos
+        for seed in range(seeds)
+    ]
+
+
+def _figures(totals: Mapping[str, Any]) -> dict[str, Any]:
+    """The columns of the objective table from an evaluation's totals."""
+    return {
+        "energy_vs_recorded_pct": totals["energy_vs_recorded_pct"],
+        "corrected_energy_kwh": totals["corrected_energy_kwh"],
+        "violating_days": totals["violating_days"],
+        "minutes_below_safety": totals["minutes_below_safety"],
+        "minutes_overflow": totals["minutes_overflow"],
+        "quality_missed_days": totals["quality_missed_days"],
+        "pump_starts_per_day": totals["pump_starts_per_day"],
+    }
+
+
+def objective_table(
+    results: Sequence[Mapping[str, Any]], baselines: Mapping[str, Mapping[str, Any]]
+) -> list[dict[str, Any]]:
+    """One row per algorithm (mean ± std over seeds, worst seed's limits) unshielded and
+    shielded, then one per baseline."""
+    groups: dict[str, list[Mapping[str, Any]]] = {}
+    for r in results:
+        groups.setdefault(str(r["algo"]), []).append(r)
+    rows: list[dict[str, Any]] = []
+    for algo, runs in groups.items():
+        for shielded in (False, True):
+            evaluated = [
+                (r["shielded"]["evaluation"] if shielded else r["evaluation"])
+                for r in runs
+                if not shielded or r.get("shielded")
+            ]
+            if not evaluated:
+                continue
+            figures = [_figures(t) for t in evaluated]
+            energy = mean_std(f["energy_vs_recorded_pct"] for f in figures)
+            checks = [r.get("value_check") or {} for r in runs]
+            rows.append(
+                {
+                    "policy": f"shield:{algo}" if shielded else algo,
+                    "seeds": len(figures),
+                    "energy_vs_recorded_pct": energy,
+                    "seed_spread_pp": max(f["energy_vs_recorded_pct"] for f in figures)
+                    - min(f["energy_vs_recorded_pct"] for f in figures),
+                    "violating_days_total": sum(f["violating_days"] for f in figures),
+                    "violating_days_max": max(f["violating_days"] for f in figures),
+                    "minutes_below_safety": sum(f["minutes_below_safety"] for f in figures),
+                    "minutes_overflow": sum(f["minutes_overflow"] for f in figures),
+                    "quality_missed_days_total": sum(f["quality_missed_days"] for f in figures),
+                    "pump_starts_per_day": mean_std(f["pump_starts_per_day"] for f in figures),
+                    "interventions_per_day": mean_std(
+                        r["shielded"]["interventions_per_day"] for r in runs if r.get("shielded")
+                    )
+                    if shielded
+                    else None,
+                    "value_gap": mean_std(c.get("relative_gap") for c in checks),
+                    "seed_energy_pct": [f["energy_vs_recorded_pct"] for f in figures],
+                }
+            )
+    for name, totals in baselines.items():
+        f = _figures(totals)
+        rows.append(
+            {
+                "policy": name,
+                "seeds": 1,
+                "energy_vs_recorded_pct": mean_std([f["energy_vs_recorded_pct"]]),
+                "seed_spread_pp": 0.0,
+                "violating_days_total": f["violating_days"],
+                "violating_days_max": f["violating_days"],
+                "minutes_below_safety": f["minutes_below_safety"],
+                "minutes_overflow": f["minutes_overflow"],
+                "quality_missed_days_total": f["quality_missed_days"],
+                "pump_starts_per_day": mean_std([f["pump_starts_per_day"]]),
+                "interventions_per_day": None,
+                "value_gap": mean_std([]),
+                "seed_energy_pct": [f["energy_vs_recorded_pct"]],
+            }
+        )
+    return rows
+
+
+def objective_markdown(experiment: Mapping[str, Any]) -> str:
+    """The objective grid's table in Markdown."""
+    lines = [
+        f"# The objective grid: {experiment['reward']} reward, "
+        f"{_count(experiment['seeds'], 'seed')} × {experiment['steps']:,} updates",
+        "",
+        f"Period: {experiment['period']}, {experiment['days']} days "
+        f"({experiment['first_day']} … {experiment['last_day']}). Energy is corrected for the "
+        "stored water, against the recorded operation; violating days, minutes and quality "
+        "days are summed over the seeds.",
+        "",
+        "| policy | seeds | energy vs record % | seed spread pp | violating days (sum / worst "
+        "seed) | min < 3 m | overflow min | quality missed days | starts/day | shield "
+        "interventions/day | value-check gap |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in experiment["table"]:
+        interventions = row["interventions_per_day"]
+        lines.append(
+            f"| {row['policy']} | {row['seeds']} | {_pm(row['energy_vs_recorded_pct'], 2, True)} "
+            f"| {row['seed_spread_pp']:.2f} | {row['violating_days_total']} / "
+            f"{row['violating_days_max']} | {row['minutes_below_safety']:,.0f} | "
+            f"{row['minutes_overflow']:,.0f} | {row['quality_missed_days_total']} | "
+            f"{_pm(row['pump_starts_per_day'])} | "
+            f"{'—' if interventions is None else _pm(interventions, 3)} | "
+            f"{_pm(row['value_gap'], 3)} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def _report_algo(result: Mapping[str, Any]) -> str:
     """The algorithm label of a run in the report: ρ runs form their own Table 2 row."""
     labels = result["labels"]
@@ -726,6 +875,58 @@ def _experiment_paper(args: argparse.Namespace) -> None:
     print(f"wrote {out / EXPERIMENT_JSON}, {out / EXPERIMENT_MD}, {out / REPORT_DIR}/report.html")
 
 
+def _experiment_objective(args: argparse.Namespace) -> None:
+    """``pumpsched experiment objective``."""
+    seeds = _positive(args.seeds, "--seeds")
+    steps = _positive(args.steps, "--steps")
+    algos = [a.strip() for a in args.algos.split(",") if a.strip()]
+    settings = {
+        name: getattr(args, name)
+        for name in ("n_step", "target_tau", "target_update_interval", "learning_rate",
+                     "batch_size", "encoder")
+        if getattr(args, name) is not None
+    }  # fmt: skip
+    runs = objective_runs(
+        algos, seeds, steps, args.reward, args.log_every, args.checkpoint_every, **settings
+    )
+    from app.sweeps import OPTIMUM, Task, execute
+    from policies.evaluation import RECORDED
+
+    spec, dataset, data, out = _common(args, [args.reward])
+    baselines = [RECORDED] if args.no_optimum else [OPTIMUM, RECORDED]
+    tasks = [Task(str(data), str(out / "baselines" / b), spec, baseline=b) for b in baselines]
+    tasks += [
+        Task(str(data), str(out / "runs" / r.name), spec, run=r, shielded=not args.no_shield)
+        for r in runs
+    ]
+    done = {d.name: d for d in execute(
+        tasks, workers=args.workers, ray_address=args.ray, description="experiment objective"
+    )}  # fmt: skip
+    results = [done[r.name].result for r in runs]
+    base = {b: done[b].result["evaluation"] for b in baselines}
+    experiment = {
+        "format": "pumpsched-experiment",
+        "experiment": "objective",
+        "reward": args.reward,
+        "seeds": seeds,
+        "steps": steps,
+        "algos": algos,
+        "settings": settings,
+        "data": str(data),
+        "dataset_sha256": dataset.sha256,
+        "executor": f"ray {args.ray}" if args.ray else f"{args.workers} local workers",
+        **_period_fields(done[RECORDED]),
+        "table": objective_table(results, base),
+        "runs": results,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    _write_json(out / OBJECTIVE_JSON, experiment)
+    markdown = objective_markdown(experiment)
+    _write_text(out / OBJECTIVE_MD, markdown)
+    print(markdown)
+    print(f"wrote {out / OBJECTIVE_JSON}, {out / OBJECTIVE_MD}")
+
+
 def _k(text: str) -> int:
     try:
         k = int(text)
@@ -877,3 +1078,34 @@ def add_experiment_commands(
         help="SIMIL: demonstrations every N minutes (10)",
     )
     paper.set_defaults(handler=_experiment_paper)
+
+    objective = experiments.add_parser(
+        "objective",
+        help="REM, BCQ, SIMIL + REM on the objective reward × seeds, with and without the shield",
+        description=(
+            "Trains every --algos learner on the objective decision problem (--reward energy, "
+            "or cost) with --seeds seeds, evaluates each without and with the safety shield "
+            "(interventions per day), beside the recorded operation and the optimum, and "
+            "writes objective.json and objective.md. The data set's decision sets are built "
+            "first if missing (pumpsched data transitions DIR --reward energy)."
+        ),
+    )
+    _add_common(objective, seeds=5)
+    objective.add_argument(
+        "--algos", default=",".join(OBJECTIVE_ALGOS), metavar="A,B,…",
+        help=f"learners (default {','.join(OBJECTIVE_ALGOS)})",
+    )  # fmt: skip
+    objective.add_argument("--reward", choices=("energy", "cost"), default="energy")
+    objective.add_argument("--n-step", type=int, default=None, metavar="N")
+    objective.add_argument("--target-tau", type=float, default=None, metavar="TAU")
+    objective.add_argument("--target-update-interval", type=int, default=None, metavar="C")
+    objective.add_argument("--learning-rate", type=float, default=None, metavar="LR")
+    objective.add_argument("--batch-size", type=int, default=None, metavar="B")
+    objective.add_argument("--encoder", choices=("lstm", "mlp"), default=None)
+    objective.add_argument(
+        "--no-optimum", action="store_true", help="leave out the perfect-foresight optimum"
+    )
+    objective.add_argument(
+        "--no-shield", action="store_true", help="evaluate the runs without the shield only"
+    )
+    objective.set_defaults(handler=_experiment_objective)

@@ -59,13 +59,16 @@ import pandas as pd
 import torch
 from tqdm import tqdm
 
+from policies.catalog import SHIELD_PREFIX, load_policy
 from policies.evaluation import RECORDED, EvalConfig, Evaluation, evaluate
 from policies.learners import Learner
+from policies.shield import SafetyShield
 from policies.training import TrainConfig, train
 from simulator.dataset import Dataset, read_dataset
 from simulator.env import DayEpisodes, EnvConfig
 from simulator.errors import InputError
 from simulator.files import file_sha256, write_atomically
+from simulator.objective import is_objective
 from simulator.problem import ProblemConfig
 from simulator.transitions import Transitions, dataset_transitions
 
@@ -186,7 +189,8 @@ class Task:
     Exactly one of ``run`` and ``baseline`` (one of :data:`BASELINES`) is given.
     ``directory`` is the run (or baseline) directory; ``cache_dir`` the directory where the
     grid's ``simil-rem`` runs share the k-NN policy's collected transitions (None: each
-    run collects its own).
+    run collects its own). ``shielded``: a run is also evaluated behind the safety shield
+    (its figures and the shield's interventions per day under ``"shielded"``).
     """
 
     data_dir: str
@@ -195,6 +199,7 @@ class Task:
     run: Run | None = None
     baseline: str | None = None
     cache_dir: str | None = None
+    shielded: bool = False
 
     def __post_init__(self) -> None:
         if (self.run is None) == (self.baseline is None):
@@ -229,11 +234,37 @@ def prepare_dataset(data_dir: str | Path, rewards: Sequence[str]) -> Dataset:
     dataset = read_dataset(data_dir)
     assert dataset.path is not None
     for kind in dict.fromkeys(rewards):
+        if is_objective(kind):  # decision sets: played in the simulator, built once
+            _objective_sets(dataset, kind)
+            continue
         try:
             Transitions.load(dataset.path, kind)
         except (InputError, OSError):
             dataset_transitions(dataset, kind).save(dataset.path)
     return dataset
+
+
+def _objective_sets(dataset: Dataset, kind: str) -> None:
+    """The decision sets of ``kind`` with their default settings, unless already built."""
+    from policies.collection import (
+        CollectionConfig,
+        build_decision_sets,
+        objective_config,
+        save_decision_sets,
+    )
+    from simulator.decisions import DecisionConfig
+
+    assert dataset.path is not None
+    try:
+        if Transitions.load(dataset.path, kind).is_decision:
+            return
+    except (InputError, OSError):
+        pass
+    collection = CollectionConfig()
+    transitions, eta = build_decision_sets(
+        dataset, DecisionConfig(), objective_config(kind), collection
+    )
+    save_decision_sets(dataset.path, transitions, eta, collection)
 
 
 def learning_curve(path: str | Path) -> list[dict[str, float]]:
@@ -388,15 +419,29 @@ def _train_and_evaluate(task: Task) -> TaskResult:
         "eval": _spec_key(spec, days),
         "dataset_sha256": dataset.sha256,
         "policy_sha256": training["policy_sha256"],
+        **({"shielded": True} if task.shielded else {}),
     }
     cached = _cached(folder, key, run.name)
     if cached is not None:  # evaluated before: read back, with this call's training status
         return replace(cached, result={**cached.result, "training": training, "cached": True})
     learner = Learner.load(folder / _POLICY)
-    env = replace(EnvConfig(), reward=run.config.reward)
-    evaluation = evaluate(
-        learner.act, dataset, EvalConfig(split=spec.split, env=env), days=days, name=run.name
-    )
+    policy, _ = load_policy(str(folder / _POLICY))  # a decision learner acts on its grid
+    assert callable(policy)
+    minute_reward = "pi1" if run.config.objective else run.config.reward
+    eval_config = EvalConfig(split=spec.split, env=replace(EnvConfig(), reward=minute_reward))
+    evaluation = evaluate(policy, dataset, eval_config, days=days, name=run.name)
+    shielded: dict[str, Any] | None = None
+    if task.shielded:
+        shield, _ = load_policy(SHIELD_PREFIX + str(folder / _POLICY))
+        assert isinstance(shield, SafetyShield)
+        behind = evaluate(shield, dataset, eval_config, days=days, name=SHIELD_PREFIX + run.name)
+        shielded = {
+            "evaluation": behind.totals(),
+            "interventions_per_day": float(shield.interventions.mean()),
+            "interventions": int(shield.total_interventions),
+            "rescues": int(shield.rescues.sum()),
+            "stops": int(shield.stops.sum()),
+        }
     config = asdict(run.config)
     result: dict[str, Any] = {
         "format": RESULT_FORMAT,
@@ -417,7 +462,12 @@ def _train_and_evaluate(task: Task) -> TaskResult:
         "training": training,
         "evaluation": evaluation.totals(),
         "eval_seconds": evaluation.seconds,
-        **_q_figures(learner, dataset, spec, days, run.config.reward),
+        **(
+            {"value_check": training.get("notes", {}).get("value_check")}
+            if run.config.objective
+            else _q_figures(learner, dataset, spec, days, run.config.reward)
+        ),
+        "shielded": shielded,
         "learning_curve": learning_curve(folder / _METRICS),
     }
     result = jsonable(result)

@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from policies.decision_policy import DecisionAgent, decision_config_of
 from policies.evaluation import RECORDED, EvalConfig, Evaluation, Policy, evaluate
 from policies.learners import Learner
 from policies.mpc import MPC, dataset_mpc, is_mpc_spec, mpc_options
@@ -136,7 +137,10 @@ def load_policy(spec: str) -> tuple[Policy | str, PolicyInfo]:
     reward, seed = meta.get("reward"), meta.get("seed")
     algo = str(meta.get("algo", learner.algo))
     name = "-".join(str(p) for p in (algo, reward, None if seed is None else f"s{seed}") if p)
-    return learner.act, PolicyInfo(
+    decision = decision_config_of(meta)
+    # a learner of the decision problem acts every decision_minutes on its own observation
+    policy: Policy = learner.act if decision is None else DecisionAgent(learner, decision)
+    return policy, PolicyInfo(
         spec,
         name,
         "learner",

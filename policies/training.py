@@ -66,6 +66,15 @@ from typing import Any
 import numpy as np
 import torch
 
+from policies.collection import (
+    SETS,
+    CollectionConfig,
+    build_decision_sets,
+    decision_sets_eta,
+    objective_config,
+    save_decision_sets,
+)
+from policies.decision_policy import DecisionAgent
 from policies.evaluation import rollout
 from policies.learners import ALGORITHMS, Learner, make_learner
 from policies.learners.imitation import (
@@ -88,13 +97,31 @@ from policies.simil import (
     select_k,
 )
 from simulator.dataset import Dataset, read_dataset
+from simulator.decisions import DecisionConfig
 from simulator.env import EnvConfig
 from simulator.errors import InputError
 from simulator.files import write_atomically
-from simulator.rewards import REWARD_KINDS
-from simulator.transitions import Transitions, dataset_transitions
+from simulator.objective import is_objective
+from simulator.problem import ProblemConfig
+from simulator.rewards import RewardConfig
+from simulator.transitions import (
+    ALL_REWARD_KINDS,
+    Transitions,
+    dataset_transitions,
+    monte_carlo_returns,
+    n_step,
+)
 
-__all__ = ["SIMIL_REM", "TRAIN_ALGORITHMS", "TrainConfig", "TrainResult", "train"]
+__all__ = [
+    "DECISION_ALGORITHMS",
+    "OBJECTIVE_DEFAULTS",
+    "SIMIL_REM",
+    "TRAIN_ALGORITHMS",
+    "TrainConfig",
+    "TrainResult",
+    "train",
+    "value_check",
+]
 
 CHECKPOINT = "checkpoint.pt"
 POLICY = "policy.pt"
@@ -108,6 +135,20 @@ BEHAVIOUR = "behaviour.pt"
 SIMIL_REM = "simil-rem"
 #: Every ``--algo`` :func:`train` runs: the learners, then ``simil-rem``.
 TRAIN_ALGORITHMS: tuple[str, ...] = (*ALGORITHMS, SIMIL_REM)
+#: The algorithms of the objective decision problem (``--reward energy`` or ``cost``).
+DECISION_ALGORITHMS: tuple[str, ...] = ("dqn", "ddqn", "rem", "bcq", "bc", SIMIL_REM)
+
+#: Training settings of the objective decision problem where a run gives none (the
+#: paper's Table 1 stays the default of its rewards): chosen by measurement, see the docs.
+OBJECTIVE_DEFAULTS: dict[str, Any] = {
+    "learning_rate": 1e-4,
+    "batch_size": 128,
+    "target_tau": 0.005,
+    "n_step": 4,
+    "encoder": "lstm",
+}
+#: The fields of :class:`TrainConfig` that override the learner's configuration.
+_LEARNER_FIELDS = ("learning_rate", "batch_size", "target_tau", "target_update_interval")
 
 _log = logging.getLogger(__name__)
 
@@ -155,6 +196,18 @@ class TrainConfig:
         ``fbc``: q, the top q % of the training days (by return) are cloned (10).
     behaviour_steps
         ``topr``: updates of the BC model that gives μ (0: as many as ``steps``).
+    decision_minutes
+        The objective rewards (``energy``, ``cost``): minutes between decisions (None: 15,
+        or what the data set's transitions were built with). The paper's rewards decide
+        every minute (None or 1 only).
+    n_step
+        Objective rewards: n of the n-step returns (None: :data:`OBJECTIVE_DEFAULTS`).
+    sets
+        Objective rewards: the sets of the transitions to learn from (empty: all those
+        built; ``operators``, ``perturbed``, ``simil``).
+    learning_rate, batch_size, target_tau, target_update_interval, encoder
+        The learner's settings (None: the paper's Table 1 for Π1/Π2,
+        :data:`OBJECTIVE_DEFAULTS` for the objective rewards).
     """
 
     algo: str = "rem"
@@ -173,21 +226,78 @@ class TrainConfig:
     subsample: int = 10
     fbc_quantile: float = 10.0
     behaviour_steps: int = 0
+    decision_minutes: int | None = None
+    n_step: int | None = None
+    sets: tuple[str, ...] = ()
+    learning_rate: float | None = None
+    batch_size: int | None = None
+    target_tau: float | None = None
+    target_update_interval: int | None = None
+    encoder: str | None = None
 
     def __post_init__(self) -> None:
         for name, value, choices in (
             ("algo", self.algo, TRAIN_ALGORITHMS),
-            ("reward", self.reward, REWARD_KINDS),
+            ("reward", self.reward, ALL_REWARD_KINDS),
             ("replay", self.replay, REPLAYS),
         ):
             if value not in choices:
                 raise InputError(f"--{name} {value!r}: expected one of {', '.join(choices)}")
+        self._check_decision_options()
         for name in ("steps", "checkpoint_every", "log_every"):
             if getattr(self, name) < 1:
                 raise InputError(f"--{name.replace('_', '-')} {getattr(self, name)}: give >= 1")
         if self.eval_every < 0 or self.eval_days < 0 or self.seed < 0:
             raise InputError("--eval-every, --eval-days and --seed must be >= 0")
         self._check_options()
+
+    @property
+    def objective(self) -> bool:
+        """The run learns the objective decision problem (``energy``, ``cost``)."""
+        return is_objective(self.reward)
+
+    def setting(self, name: str) -> Any:  # noqa: ANN401 - one of several field types
+        """The run's ``name`` (n_step, a learner field, encoder): its own value, else the
+        objective default (None for the paper's rewards: the algorithm's default)."""
+        value = getattr(self, name)
+        if value is None and self.objective:
+            return OBJECTIVE_DEFAULTS.get(name)
+        return value
+
+    def _check_decision_options(self) -> None:
+        object.__setattr__(self, "sets", tuple(self.sets))  # a list from JSON
+        if not self.objective:
+            if self.decision_minutes not in (None, 1):
+                raise InputError(
+                    f"--decision-minutes {self.decision_minutes}: the paper's rewards "
+                    f"({self.reward}) decide every minute; the objective rewards "
+                    "(energy, cost) take an interval"
+                )
+            for name in ("n_step", "sets"):
+                if getattr(self, name):
+                    raise InputError(
+                        f"--{name.replace('_', '-')} is for the objective rewards (energy, cost)"
+                    )
+        elif self.algo not in DECISION_ALGORITHMS:
+            raise InputError(
+                f"--algo {self.algo} does not learn the objective reward; expected one of "
+                f"{', '.join(DECISION_ALGORITHMS)}"
+            )
+        for name in ("decision_minutes", "n_step", "batch_size", "target_update_interval"):
+            value = getattr(self, name)
+            if value is not None and (not _is_int(value) or value < 1):
+                raise InputError(f"{_flag(name)} {value!r}: give a positive integer")
+        if self.decision_minutes is not None:
+            DecisionConfig(decision_minutes=self.decision_minutes)  # the interval's checks
+        unknown = [s for s in self.sets if s not in SETS]
+        if unknown:
+            raise InputError(f"--sets {','.join(unknown)}: expected names among {', '.join(SETS)}")
+        for name in ("learning_rate", "target_tau"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, int | float) and value >= 0):
+                raise InputError(f"{_flag(name)} {value!r}: give a number >= 0")
+        if self.encoder not in (None, "lstm", "mlp"):
+            raise InputError(f"--encoder {self.encoder!r}: expected lstm or mlp")
 
     def _check_options(self) -> None:
         rho = self.rho
@@ -395,21 +505,16 @@ def _setup_simil(
     resume: bool,
     hooks: _Hooks,
 ) -> _Setup:
-    env_config = EnvConfig(
-        reward=config.reward,
-        split="train",
-        problem=transitions.problem_config,
-        rewards=transitions.reward_config,
-    )
+    problem, rewards = transitions.problem_config, transitions.reward_config
+    assert isinstance(problem, ProblemConfig) and isinstance(rewards, RewardConfig)
+    env_config = EnvConfig(reward=config.reward, split="train", problem=problem, rewards=rewards)
     policy_path, rollouts_path = out / SIMIL_POLICY, out / SIMIL_TRANSITIONS
     if resume and policy_path.is_file() and rollouts_path.is_file():
         policy = SimilPolicy.load(policy_path)
         rollouts, _ = SimilRollouts.load(rollouts_path)
         selection = policy.meta.get("k_selection")
     else:
-        demonstrations = Demonstrations.from_dataset(
-            dataset, "train", config.subsample, transitions.problem_config
-        )
+        demonstrations = Demonstrations.from_dataset(dataset, "train", config.subsample, problem)
         simil = SimilConfig(subsample_minutes=config.subsample)
         selection = None
         k = config.k
@@ -423,7 +528,7 @@ def _setup_simil(
             if not resume:
                 _append(out / METRICS, {"kind": "k_selection", "step": 0, **selection})
         policy = SimilPolicy(
-            demonstrations, replace(simil, k=k), transitions.problem_config,
+            demonstrations, replace(simil, k=k), problem,
             meta={"dataset_sha256": dataset.sha256, "k_selection": selection},
         )  # fmt: skip
         policy.save(policy_path)
@@ -444,6 +549,113 @@ def _setup_simil(
     return _Setup(rollouts.transitions, learner, {"simil": simil_meta}, notes)
 
 
+def _decision_transitions(dataset: Dataset, config: TrainConfig, hooks: _Hooks) -> Transitions:
+    """The data set's decision transitions of the run's reward, built (with the default
+    sets) and saved first if missing; InputError if they were built for another interval."""
+    assert dataset.path is not None
+    try:
+        transitions = Transitions.load(dataset.path, config.reward)
+    except InputError:
+        transitions = None
+    if transitions is None or not transitions.is_decision:
+        decision = DecisionConfig(decision_minutes=config.decision_minutes or 15)
+        objective = objective_config(config.reward)
+        collection = CollectionConfig()
+
+        def progress(phase: str, done: int, total: int) -> None:
+            hooks.phase(f"collect {phase}")(done, total)
+
+        transitions, eta = build_decision_sets(dataset, decision, objective, collection, progress)
+        save_decision_sets(dataset.path, transitions, eta, collection)
+    built = transitions.problem_config
+    assert isinstance(built, DecisionConfig)
+    decision = built
+    if config.decision_minutes is not None and decision.decision_minutes != config.decision_minutes:
+        raise InputError(
+            f"the {config.reward} transitions of {dataset.path} decide every "
+            f"{decision.decision_minutes} min, not {config.decision_minutes}: rebuild them with "
+            f"`pumpsched data transitions {dataset.path} --reward {config.reward} "
+            f"--decision-minutes {config.decision_minutes}`"
+        )
+    return transitions
+
+
+def _learner_overrides(config: TrainConfig) -> dict[str, Any]:
+    """The learner fields the run sets (its own, or the objective defaults)."""
+    overrides = {name: config.setting(name) for name in _LEARNER_FIELDS}
+    if config.objective:
+        overrides["gamma"] = 1.0  # each transition carries its own discount γ^k
+        if config.target_update_interval is not None and config.target_tau is None:
+            overrides["target_tau"] = 0.0  # hard copies asked for
+        if config.algo == "bcq":
+            overrides["loss"] = "huber"  # penalties of hundreds: a squared loss would blow up
+    return {k: v for k, v in overrides.items() if v is not None}
+
+
+def _setup_decision(config: TrainConfig, dataset: Dataset, transitions: Transitions) -> _Setup:
+    """The objective problem: the chosen sets, n-step returns, η for ``simil-rem``."""
+    assert dataset.path is not None
+    decision = transitions.problem_config
+    assert isinstance(decision, DecisionConfig)
+    sets = config.sets or transitions.sources
+    notes: dict[str, Any] = {"sets": list(sets), "source_rows": transitions.source_rows()}
+    chosen = transitions
+    if config.algo == SIMIL_REM:
+        eta = decision_sets_eta(dataset.path, transitions)
+        chosen = replace(
+            transitions, reward=(transitions.reward + config.rho * eta).astype(np.float32)
+        )
+        notes["simil"] = {"rho": config.rho, "mean_eta": float(eta.mean())}
+    chosen = n_step(chosen.select(chosen.source_mask(list(sets))), config.setting("n_step"))
+    network = {
+        "n_features": decision.n_features,
+        "stack": decision.stack,
+        "n_actions": decision.n_actions,
+        "encoder": config.setting("encoder") or "lstm",
+    }
+    algo = "rem" if config.algo == SIMIL_REM else config.algo
+    learner = make_learner(algo, seed=config.seed, network=network, **_learner_overrides(config))
+    meta = {
+        "decision": decision.to_dict(),
+        "objective": transitions.reward_config.to_dict(),
+        "n_step": config.setting("n_step"),
+        "sets": list(sets),
+    }
+    return _Setup(chosen, learner, meta, notes)
+
+
+def value_check(
+    learner: Learner, transitions: Transitions, split: str = "train", source: str = "operators"
+) -> dict[str, float | int]:
+    """Q of the logged actions against their Monte Carlo return under the same reward.
+
+    Over the rows of ``source`` in ``split`` of (one-step) decision transitions:
+    the mean of :math:`Q(s_t, a_t)` and of :math:`G_t`, their relative gap
+    :math:`|\bar Q - \bar G| / |\bar G|` (a policy is compared only when it is below
+    10 %), the mean absolute error and the correlation.
+    """
+    returns = monte_carlo_returns(transitions)
+    rows = np.flatnonzero(transitions.source_mask([source]) & transitions.split_mask(split))
+    if not len(rows):
+        raise InputError(f"value check: no {source} rows in split {split!r}")
+    q = np.empty(len(rows))
+    for start in range(0, len(rows), 8192):
+        chunk = rows[start : start + 8192]
+        values = learner.q_values(transitions.obs(chunk))
+        q[start : start + len(chunk)] = values[np.arange(len(chunk)), transitions.action[chunk]]
+    g = returns[rows]
+    gap = abs(q.mean() - g.mean()) / max(abs(g.mean()), 1e-9)
+    return {
+        "rows": len(rows),
+        "q_mean": float(q.mean()),
+        "return_mean": float(g.mean()),
+        "relative_gap": float(gap),
+        "mae": float(np.abs(q - g).mean()),
+        "correlation": float(np.corrcoef(q, g)[0, 1]) if len(rows) > 1 else float("nan"),
+        "agrees": bool(gap <= 0.10),
+    }
+
+
 def _setup(
     config: TrainConfig,
     dataset: Dataset,
@@ -452,13 +664,16 @@ def _setup(
     resume: bool,
     hooks: _Hooks,
 ) -> _Setup:
+    if config.objective:
+        return _setup_decision(config, dataset, transitions)
     if config.algo == SIMIL_REM:
         return _setup_simil(config, dataset, transitions, out, resume, hooks)
     if config.algo == "fbc":
         return _setup_fbc(config, transitions)
     if config.algo == "topr":
         return _setup_topr(config, transitions, out, resume, hooks)
-    return _Setup(transitions, make_learner(config.algo, seed=config.seed))
+    learner = make_learner(config.algo, seed=config.seed, **_learner_overrides(config))
+    return _Setup(transitions, learner)
 
 
 def train(
@@ -502,8 +717,12 @@ def train(
     # the other core to sampling and evaluation.
     torch.set_num_threads(1)
     t_prepare = time.perf_counter()
-    transitions = _transitions(dataset, config.reward)
-    setup = _setup(config, dataset, transitions, out, resume, _Hooks(cache_dir, check))
+    hooks = _Hooks(cache_dir, check)
+    if config.objective:
+        transitions = _decision_transitions(dataset, config, hooks)
+    else:
+        transitions = _transitions(dataset, config.reward)
+    setup = _setup(config, dataset, transitions, out, resume, hooks)
     notes = {**setup.notes, "prepare_seconds": time.perf_counter() - t_prepare}
     # PER's β anneals from 0.4 to 1 over the whole run; N-step returns discount by γ.
     wanted = {"beta_steps": config.steps, "gamma": setup.learner.config.gamma}
@@ -523,10 +742,17 @@ def train(
         kept = [line for line in lines if json.loads(line)["step"] <= step]
         (out / METRICS).write_text("".join(line + "\n" for line in kept))
 
-    env_config = replace(EnvConfig(), reward=config.reward, split="eval")
+    minute_reward = "pi1" if config.objective else config.reward  # the env's own figures
+    env_config = replace(EnvConfig(), reward=minute_reward, split="eval")
+    decision = setup.transitions.problem_config
+
+    def acting() -> Any:  # noqa: ANN401 - a minute policy
+        if isinstance(decision, DecisionConfig):
+            return DecisionAgent(learner, decision)
+        return learner.act
 
     def evaluate() -> dict[str, float | int]:
-        figures = rollout(learner.act, dataset, env_config, days=range(config.eval_days))
+        figures = rollout(acting(), dataset, env_config, days=range(config.eval_days))
         record: dict[str, float | int] = {"step": step, **figures.as_dict()}
         _append(out / METRICS, {"kind": "eval", **record})
         return record
@@ -558,6 +784,11 @@ def train(
             save_checkpoint()
     if config.eval_days and (last_eval is None or last_eval["step"] != step):
         last_eval = evaluate()
+    if config.objective:
+        check_figures = value_check(learner, transitions)
+        notes["value_check"] = check_figures
+        setup.meta["value_check"] = check_figures
+        _append(out / METRICS, {"kind": "value_check", "step": step, **check_figures})
     meta = {
         "algo": config.algo,
         "reward": config.reward,

@@ -41,6 +41,7 @@ from wntr.library import DemandPatternLibrary
 __all__ = [
     "DemandConfig",
     "default_demand_m3h",
+    "expected_demand_m3h",
     "generate_demand",
     "holidays",
     "hourly_multipliers",
@@ -207,6 +208,82 @@ def _ar1(rng: np.random.Generator, n: int, persistence: float, std: float) -> ND
     return result
 
 
+def _excess(x: float) -> float:
+    """E[(Z − x)⁺] of a standard normal Z: φ(x) − x (1 − Φ(x))."""
+    return float(norm.pdf(x) - x * norm.sf(x))
+
+
+def _daily_curves(
+    dates: pd.DatetimeIndex,
+    step_seconds: int,
+    config: DemandConfig,
+    heat_excess: NDArray[np.float64],
+    noise: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """``(days, steps)`` demand relative to the mean, :math:`f_d [s_{w(d)}(t) + h_d g(t)]`.
+
+    ``heat_excess`` is :math:`\\min((Z_d - c)^+, m - c)` of each day's heat index (or its
+    expectation), ``noise`` the day-to-day volume factor (or 1).
+    """
+    day_of_year = dates.day_of_year.to_numpy()
+    phase = 2.0 * np.pi * (day_of_year - config.seasonal_peak_day) / 365.25
+    season = 1.0 + config.seasonal_amplitude * np.cos(phase)
+    holiday_dates = holidays(range(dates[0].year, dates[-1].year + 1), config.holiday_region)
+    is_holiday = np.array([d.date() in holiday_dates for d in dates])
+    weekday = dates.day_of_week.to_numpy()
+    day_type = np.select(
+        [is_holiday, weekday == 6, weekday == 5],
+        [config.holiday_factor, config.sunday_factor, config.saturday_factor],
+        1.0,
+    )
+    summer = np.clip(np.cos(phase), 0.0, None) ** 2
+    heat = config.heat_gain * heat_excess * summer
+
+    # Expected values, so that the mean day delivers daily_volume_m3 whatever the seed:
+    # a working week with its weekend, E[min((Z − c)⁺, m − c)] = E[(Z − c)⁺] − E[(Z − m)⁺]
+    # for the heat, and E[cos²⁺] = 1/4 over a year; the seasonal cosine averages out.
+    c, m = config.heat_threshold, config.heat_cap
+    mean_heat = config.heat_gain * (_excess(c) - _excess(m)) * 0.25
+    mean_week = (5.0 + config.saturday_factor + config.sunday_factor) / 7.0
+
+    # --- the diurnal shapes of the two day types and of garden watering
+    hourly = hourly_multipliers(config)
+    working = _shape(hourly, step_seconds)
+    weekend = _shape(hourly, step_seconds, config.weekend_shift_hours)
+    residential = _pattern(config.blend[0][0])
+    watering = _shape(residential**2 / np.mean(residential**2), step_seconds)
+
+    late = (is_holiday | (weekday >= 5))[:, None]
+    shape = np.where(late, weekend[None, :], working[None, :])
+    daily = (season * day_type * noise)[:, None] * (shape + heat[:, None] * watering[None, :])
+    result: NDArray[np.float64] = daily / (mean_week * (1.0 + mean_heat))
+    return result
+
+
+def expected_demand_m3h(
+    dates: pd.DatetimeIndex | list[pd.Timestamp],
+    step_seconds: int = 60,
+    config: DemandConfig = DemandConfig(),
+) -> NDArray[np.float64]:
+    """``(days, steps)``: the demand model's expectation (m³/h) of each step of ``dates``.
+
+    What :func:`generate_demand` draws, with its random parts replaced by their
+    expectations: the day-to-day noise and the step noise by 1 (mean 1), the hot-day
+    excess by :math:`E[\\min((Z - c)^+, m - c)] = E[(Z - c)^+] - E[(Z - m)^+]` weighted
+    by the day's summer factor. Season, day type (Saturday, Sunday, holiday) and their
+    diurnal shapes are kept, so the expectation knows a July Sunday from a January
+    Monday; the weather of the day it cannot know.
+    """
+    days = pd.DatetimeIndex(dates).normalize()
+    if len(days) == 0:
+        return np.zeros((0, _steps_per_day(step_seconds)))
+    c, m = config.heat_threshold, config.heat_cap
+    heat_excess = np.full(len(days), _excess(c) - _excess(m))
+    expected = _daily_curves(days, step_seconds, config, heat_excess, np.ones(len(days)))
+    result: NDArray[np.float64] = config.mean_demand_m3h * expected
+    return result
+
+
 def generate_demand(
     start: pd.Timestamp | str,
     days: int,
@@ -227,45 +304,11 @@ def generate_demand(
     dates = pd.date_range(first, periods=days, freq="D")
     rng = np.random.default_rng(seed)
 
-    # --- day factors: season × day type × noise, and the hot-day excess
-    day_of_year = dates.day_of_year.to_numpy()
-    phase = 2.0 * np.pi * (day_of_year - config.seasonal_peak_day) / 365.25
-    season = 1.0 + config.seasonal_amplitude * np.cos(phase)
-    holiday_dates = holidays(range(dates[0].year, dates[-1].year + 1), config.holiday_region)
-    is_holiday = np.array([d.date() in holiday_dates for d in dates])
-    weekday = dates.day_of_week.to_numpy()
-    day_type = np.select(
-        [is_holiday, weekday == 6, weekday == 5],
-        [config.holiday_factor, config.sunday_factor, config.saturday_factor],
-        1.0,
-    )
-    summer = np.clip(np.cos(phase), 0.0, None) ** 2
     heat_index = _ar1(rng, days, config.heat_persistence, 1.0)
     c, m = config.heat_threshold, config.heat_cap
-    heat = config.heat_gain * np.clip(heat_index - c, 0.0, m - c) * summer
+    heat_excess = np.clip(heat_index - c, 0.0, m - c)
     noise = 1.0 + config.day_noise_std * rng.standard_normal(days)
-
-    # Expected values, so that the mean day delivers daily_volume_m3 whatever the seed:
-    # a working week with its weekend, E[min((Z − c)⁺, m − c)] = E[(Z − c)⁺] − E[(Z − m)⁺]
-    # with E[(Z − x)⁺] = φ(x) − x(1 − Φ(x)) for the heat, and E[cos²⁺] = 1/4 over a year;
-    # the seasonal cosine averages out.
-    def excess(x: float) -> float:  # E[(Z − x)⁺] of a standard normal Z
-        return float(norm.pdf(x) - x * norm.sf(x))
-
-    mean_heat = config.heat_gain * (excess(c) - excess(m)) * 0.25
-    mean_week = (5.0 + config.saturday_factor + config.sunday_factor) / 7.0
-
-    # --- the diurnal shapes of the two day types and of garden watering
-    hourly = hourly_multipliers(config)
-    working = _shape(hourly, step_seconds)
-    weekend = _shape(hourly, step_seconds, config.weekend_shift_hours)
-    residential = _pattern(config.blend[0][0])
-    watering = _shape(residential**2 / np.mean(residential**2), step_seconds)
-
-    late = (is_holiday | (weekday >= 5))[:, None]
-    shape = np.where(late, weekend[None, :], working[None, :])
-    daily = (season * day_type * noise)[:, None] * (shape + heat[:, None] * watering[None, :])
-    daily /= mean_week * (1.0 + mean_heat)
+    daily = _daily_curves(dates, step_seconds, config, heat_excess, noise)
 
     # --- AR(1) noise at the step scale, with the time constant of 60 s steps
     persistence = config.step_noise_persistence ** (step_seconds / 60.0)

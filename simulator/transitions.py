@@ -26,7 +26,8 @@ of the data set it was built from; :meth:`Transitions.load` refuses a stale file
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,26 +36,38 @@ import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 
 from simulator.dataset import MANIFEST_FILE, SPLITS, Dataset, action_indices, validate_frame
+from simulator.decisions import DecisionConfig, day_decisions
 from simulator.errors import InputError
 from simulator.files import write_atomically
 from simulator.network import TankConfig
+from simulator.objective import OBJECTIVE_KINDS, ObjectiveConfig, is_objective, objective_rewards
 from simulator.problem import (
     ProblemConfig,
     observations_from_history,
     stack_index,
     step_history,
 )
-from simulator.rewards import RewardConfig, check_kind, history_rewards
+from simulator.rewards import REWARD_KINDS, RewardConfig, check_kind, history_rewards
 
 __all__ = [
+    "ALL_REWARD_KINDS",
     "TRANSITIONS_FORMAT",
     "TRANSITIONS_VERSION",
+    "DayRuns",
     "Transitions",
     "build_transitions",
+    "check_reward_kind",
+    "dataset_day_runs",
     "dataset_transitions",
+    "decision_transitions",
+    "monte_carlo_returns",
+    "n_step",
     "step_end_levels",
     "transitions_path",
 ]
+
+#: Every reward transitions can be built for: the paper's Π1, Π2 and the objective ones.
+ALL_REWARD_KINDS: tuple[str, ...] = (*REWARD_KINDS, *OBJECTIVE_KINDS)
 
 TRANSITIONS_FORMAT = "pumpsched-transitions"
 TRANSITIONS_VERSION = 1
@@ -68,11 +81,20 @@ _ARRAYS = (
     "day",
     "split",
 )
+#: Arrays of decision transitions only (None in the paper's minute transitions).
+_OPTIONAL = ("discount", "next_mask", "source")
+
+
+def check_reward_kind(kind: str) -> str:
+    """``kind`` if transitions can be built for it (:data:`ALL_REWARD_KINDS`)."""
+    if is_objective(kind):
+        return kind
+    return check_kind(kind)
 
 
 def transitions_path(directory: str | Path, kind: str) -> Path:
     """``<directory>/transitions-<kind>.npz``."""
-    return Path(directory) / f"transitions-{check_kind(kind)}.npz"
+    return Path(directory) / f"transitions-{check_reward_kind(kind)}.npz"
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,9 +120,22 @@ class Transitions:
     split
         ``(N,)`` int8 index into :data:`simulator.dataset.SPLITS` (train / eval / test).
     problem_config, reward_config
-        The configurations the transitions were built with.
+        The configurations the transitions were built with: :class:`ProblemConfig` and
+        :class:`RewardConfig` for the paper's rewards, :class:`DecisionConfig` and
+        :class:`ObjectiveConfig` for the objective ones.
     dataset_sha256
         SHA-256 of the data set's Parquet file (empty for a bare frame).
+    discount
+        Decision transitions: ``(N,)`` float32 discount of the successor's value
+        (:math:`γ^k` over the k minutes it spans; None: the learner's γ).
+    next_mask
+        Decision transitions: ``(N, A)`` the start mask at :math:`s_{t+1}` (None: every
+        action allowed).
+    source
+        Decision transitions: ``(N,)`` int8 index into ``sources``, the set each row comes
+        from (``operators``, ``perturbed``, ``simil`` …).
+    sources
+        The names of the sets.
     """
 
     kind: str
@@ -112,12 +147,69 @@ class Transitions:
     done: NDArray[np.bool_]
     day: NDArray[np.int32]
     split: NDArray[np.int8]
-    problem_config: ProblemConfig
-    reward_config: RewardConfig
+    problem_config: ProblemConfig | DecisionConfig
+    reward_config: RewardConfig | ObjectiveConfig
     dataset_sha256: str = ""
+    discount: NDArray[np.float32] | None = None
+    next_mask: NDArray[np.bool_] | None = None
+    source: NDArray[np.int8] | None = None
+    sources: tuple[str, ...] = ()
 
     def __len__(self) -> int:
         return len(self.action)
+
+    @property
+    def is_decision(self) -> bool:
+        """Transitions of the objective decision problem (not the paper's minute ones)."""
+        return isinstance(self.problem_config, DecisionConfig)
+
+    @property
+    def rows_per_day(self) -> int:
+        """Rows of a complete operating day (1,440 minutes, or the decisions of a day)."""
+        if isinstance(self.problem_config, DecisionConfig):
+            return self.problem_config.decisions_per_day
+        return self.problem_config.episode_steps
+
+    def source_mask(self, names: Sequence[str]) -> NDArray[np.bool_]:
+        """Rows from the sets ``names`` (InputError for a set these transitions lack)."""
+        if self.source is None:
+            raise InputError("these transitions have no sets (build decision transitions)")
+        unknown = [n for n in names if n not in self.sources]
+        if unknown:
+            raise InputError(
+                f"transitions hold the sets {', '.join(self.sources)}, not {', '.join(unknown)}"
+            )
+        wanted = [self.sources.index(n) for n in names]
+        result: NDArray[np.bool_] = np.isin(self.source, wanted)
+        return result
+
+    def select(self, rows: NDArray[np.bool_]) -> Transitions:
+        """The transitions of whole days ``rows`` (a row mask that keeps days whole), with
+        the stack indices renumbered."""
+        keep = np.flatnonzero(rows)
+        renumber = np.full(len(self), -1, dtype=np.int64)
+        renumber[keep] = np.arange(len(keep))
+        # observations are per row for decision transitions, shared for minute ones
+        if len(self.observations) != len(self):
+            raise InputError("select: only decision transitions can be cut by rows")
+        stack = renumber[self.stack_index[keep]]
+        following = renumber[self.next_stack_index[keep]]
+        if (stack < 0).any() or (following < 0).any():
+            raise InputError("select: the rows must keep whole days")
+        return replace(
+            self,
+            observations=self.observations[keep],
+            stack_index=stack.astype(np.int32),
+            next_stack_index=following.astype(np.int32),
+            action=self.action[keep],
+            reward=self.reward[keep],
+            done=self.done[keep],
+            day=self.day[keep],
+            split=self.split[keep],
+            discount=None if self.discount is None else self.discount[keep],
+            next_mask=None if self.next_mask is None else self.next_mask[keep],
+            source=None if self.source is None else self.source[keep],
+        )
 
     def obs(self, index: ArrayLike | None = None) -> NDArray[np.float32]:
         """Stacked states :math:`s_t`, ``(N, S, F)`` or ``(len(index), S, F)`` for a batch."""
@@ -148,7 +240,17 @@ class Transitions:
             "dataset_sha256": self.dataset_sha256,
             "problem_config": self.problem_config.to_dict(),
             "reward_config": self.reward_config.to_dict(),
+            "decision": self.is_decision,
+            "sources": list(self.sources),
+            "source_rows": self.source_rows(),
         }
+
+    def source_rows(self) -> dict[str, int]:
+        """Rows of each set (empty for minute transitions)."""
+        if self.source is None:
+            return {}
+        counts = np.bincount(self.source, minlength=len(self.sources))
+        return {name: int(c) for name, c in zip(self.sources, counts, strict=True)}
 
     def save(self, directory: str | Path) -> Path:
         """Write ``transitions-<kind>.npz`` into the data set ``directory``, atomically.
@@ -166,6 +268,9 @@ class Transitions:
         meta = {**self._meta(), "dataset_sha256": sha}
         target = transitions_path(folder, self.kind)
         arrays = {name: getattr(self, name) for name in _ARRAYS}
+        arrays.update(
+            {name: getattr(self, name) for name in _OPTIONAL if getattr(self, name) is not None}
+        )
 
         def write(tmp: Path) -> None:
             with tmp.open("wb") as stream:  # a stream: np.savez would add ".npz" to a name
@@ -196,6 +301,7 @@ class Transitions:
             with np.load(path, allow_pickle=False) as data:
                 meta = json.loads(str(data["meta"]))
                 arrays = {name: data[name] for name in _ARRAYS}
+                optional = {name: data[name] for name in _OPTIONAL if name in data.files}
         except (OSError, ValueError, KeyError) as exc:
             raise InputError(f"transitions {path}: not readable ({exc})") from exc
         if meta.get("format") != TRANSITIONS_FORMAT or meta.get("version") != TRANSITIONS_VERSION:
@@ -210,8 +316,14 @@ class Transitions:
                 f"transitions {path} were built from another version of the data set "
                 "(its hash changed): rebuild them"
             )
-        stored_problem = ProblemConfig.from_dict(meta["problem_config"])
-        stored_reward = RewardConfig.from_dict(meta["reward_config"])
+        stored_problem: ProblemConfig | DecisionConfig
+        stored_reward: RewardConfig | ObjectiveConfig
+        if meta.get("decision"):
+            stored_problem = DecisionConfig.from_dict(meta["problem_config"])
+            stored_reward = ObjectiveConfig.from_dict(meta["reward_config"])
+        else:
+            stored_problem = ProblemConfig.from_dict(meta["problem_config"])
+            stored_reward = RewardConfig.from_dict(meta["reward_config"])
         for name, given, stored in (
             ("problem", problem_config, stored_problem),
             ("reward", reward_config, stored_reward),
@@ -222,14 +334,18 @@ class Transitions:
                     "them or load without one"
                 )
         n = len(arrays["action"])
-        if meta.get("rows") != n or any(len(arrays[name]) != n for name in _ARRAYS):
+        lengths = [len(arrays[name]) for name in _ARRAYS if name != "observations"]
+        lengths += [len(v) for v in optional.values()]
+        if meta.get("rows") != n or any(length != n for length in lengths):
             raise InputError(f"transitions {path}: arrays of different lengths")
         return cls(
             kind=kind,
             problem_config=stored_problem,
             reward_config=stored_reward,
             dataset_sha256=sha,
+            sources=tuple(meta.get("sources", ())),
             **arrays,
+            **optional,
         )
 
 
@@ -360,3 +476,256 @@ def dataset_transitions(
         tank_area_m2=tank_area_m2,
         dataset_sha256=dataset.sha256,
     )
+
+
+# ---------------------------------------------------------------------- decision transitions
+@dataclass(frozen=True)
+class DayRuns:
+    """D whole operating days of operation, one row per day, one column per minute step.
+
+    What decision transitions are built from: the recorded days of a data set
+    (:func:`dataset_day_runs`) and days played in the simulator by a behaviour policy
+    (``policies.collection``), alike.
+
+    Attributes
+    ----------
+    dates
+        ``(D,)`` the days (00:00).
+    level_m, level_end_m
+        ``(D, T)`` tank level at the start and at the end of each step (m).
+    demand_m3h, energy_kwh
+        ``(D, T)`` demand (m³/h) and pump energy (kWh) of each step.
+    action
+        ``(D, T)`` int64 action of each step.
+    previous_action
+        ``(D,)`` the action of the minute before each day's 00:00.
+    recorded_end_level_m
+        ``(D,)`` the recorded level at the next 00:00 (the stored-water reference).
+    split
+        ``(D,)`` int8 index into :data:`simulator.dataset.SPLITS`.
+    overflow
+        ``(D, T)`` the simulator's overflow flags, or None for logged data.
+    """
+
+    dates: pd.DatetimeIndex
+    level_m: NDArray[np.float64]
+    level_end_m: NDArray[np.float64]
+    demand_m3h: NDArray[np.float64]
+    energy_kwh: NDArray[np.float64]
+    action: NDArray[np.int64]
+    previous_action: NDArray[np.int64]
+    recorded_end_level_m: NDArray[np.float64]
+    split: NDArray[np.int8]
+    overflow: NDArray[np.bool_] | None = None
+
+    def __len__(self) -> int:
+        return len(self.dates)
+
+
+def dataset_day_runs(
+    frame: pd.DataFrame,
+    actions: Sequence[str],
+    step_seconds: int = 60,
+    tank_area_m2: float | None = None,
+    level_bounds_m: tuple[float, float] | None = None,
+) -> DayRuns:
+    """The complete operating days of a data-set frame as :class:`DayRuns`.
+
+    The end level of a step is the next row's logged level (the mass balance for the last
+    row, :func:`step_end_levels`); the recorded end level of a day is the level at the next
+    00:00 (its own end level on the last day).
+    """
+    tank = TankConfig()
+    area = tank.area_m2 if tank_area_m2 is None else float(tank_area_m2)
+    bounds = (tank.min_level_m, tank.max_level_m) if level_bounds_m is None else level_bounds_m
+    times = pd.DatetimeIndex(frame["timestamp"])
+    steps = 86_400 // step_seconds
+    starts = np.flatnonzero(times == times.normalize())
+    complete = [
+        int(k)
+        for k in starts
+        if k + steps <= len(times)
+        and times[int(k) + steps - 1] == times[int(k)] + pd.Timedelta(seconds=86_400 - step_seconds)
+    ]
+    if not complete:
+        raise InputError(f"no complete operating day of {steps} steps in the data")
+    level = frame["tank_level_m"].to_numpy(dtype=np.float64)
+    demand = frame["demand_m3h"].to_numpy(dtype=np.float64)
+    flow = frame["flow_m3h"].to_numpy(dtype=np.float64)
+    energy = frame["energy_kwh"].to_numpy(dtype=np.float64)
+    action = action_indices(frame["pump"], actions)
+    split = pd.Categorical(frame["split"], categories=list(SPLITS)).codes.astype(np.int8)
+    end = step_end_levels(level, flow, demand, step_seconds, area, bounds)
+    index = np.asarray(complete)[:, None] + np.arange(steps)[None, :]
+    next_midnight = np.minimum(index[:, -1] + 1, len(level) - 1)
+    recorded_end = np.where(index[:, -1] + 1 < len(level), level[next_midnight], end[index[:, -1]])
+    first = index[:, 0]
+    previous = np.where(first > 0, action[np.maximum(first - 1, 0)], 0)
+    return DayRuns(
+        dates=times[first].normalize(),
+        level_m=level[index],
+        level_end_m=end[index],
+        demand_m3h=demand[index],
+        energy_kwh=energy[index],
+        action=action[index].astype(np.int64),
+        previous_action=previous.astype(np.int64),
+        recorded_end_level_m=recorded_end,
+        split=split[first],
+    )
+
+
+def decision_transitions(
+    runs: Sequence[tuple[str, DayRuns]],
+    decision: DecisionConfig,
+    objective: ObjectiveConfig,
+    *,
+    dataset_sha256: str = "",
+) -> Transitions:
+    """Semi-MDP transitions of the objective decision problem from named sets of days.
+
+    Row j of a day is the decision at step :math:`t_j = jN`: :math:`s_j` the stack of the
+    day's decision observations (:func:`simulator.decisions.day_decisions`), :math:`a_j`
+    the action of step :math:`t_j`, the reward :math:`\\sum_{i<N} γ^i r_{t_j+i}` of the
+    objective rewards (:func:`simulator.objective.objective_rewards`) of the N minutes it
+    spans, :math:`s_{j+1}` the next decision's stack with its start mask, discount
+    :math:`γ^N`, and ``done`` at the day's last decision (its reward holds the day-end
+    terms). On recorded days an action that changes within an interval is credited with
+    the minutes as they ran; sets played by a decision-level policy hold their action.
+    """
+    if not runs:
+        raise InputError("decision transitions: no set of days given")
+    n_actions = decision.n_actions
+    per_decision = decision.steps_per_decision
+    per_day = decision.decisions_per_day
+    weights = decision.gamma ** np.arange(per_decision)
+    parts: dict[str, list[NDArray[Any]]] = {
+        key: []
+        for key in ("obs", "stack", "next", "action", "reward", "done", "day", "split",
+                    "discount", "mask", "source")
+    }  # fmt: skip
+    names = [name for name, _ in runs]
+    if len(set(names)) != len(names):
+        raise InputError(f"decision transitions: set names repeat: {names}")
+    offset = 0
+    for s, (_, days) in enumerate(runs):
+        if len(days) == 0:
+            continue
+        decided = day_decisions(
+            days.dates, days.level_m, days.demand_m3h, days.action, days.previous_action,
+            decision,
+        )  # fmt: skip
+        prices = objective.prices(days.dates, decision.steps_per_day, decision.step_seconds)
+        minute_rewards = objective_rewards(
+            days.energy_kwh, days.level_m, days.level_end_m, days.action,
+            days.previous_action, days.recorded_end_level_m, objective,
+            prices_eur_kwh=prices, overflow=days.overflow, step_seconds=decision.step_seconds,
+        )  # fmt: skip
+        n_days = len(days)
+        reward = (minute_rewards.reshape(n_days, per_day, per_decision) * weights).sum(axis=2)
+        stack = decided.stack_index(decision.stack)  # (J, S) within a day
+        following = np.concatenate((stack[1:], stack[-1:]), axis=0)
+        base = offset + per_day * np.arange(n_days)[:, None, None]
+        parts["obs"].append(decided.observations.reshape(n_days * per_day, -1))
+        parts["stack"].append((base + stack[None]).reshape(-1, decision.stack))
+        parts["next"].append((base + following[None]).reshape(-1, decision.stack))
+        parts["action"].append(days.action[:, decided.minutes].reshape(-1))
+        parts["reward"].append(reward.reshape(-1))
+        done = np.zeros((n_days, per_day), dtype=bool)
+        done[:, -1] = True
+        parts["done"].append(done.reshape(-1))
+        day_ids = (days.dates.asi8 // (86_400 * 10**9)).astype(np.int32)
+        parts["day"].append(np.repeat(day_ids, per_day))
+        parts["split"].append(np.repeat(days.split, per_day))
+        discount = np.full((n_days, per_day), decision.step_discount, dtype=np.float32)
+        discount[:, -1] = 0.0
+        parts["discount"].append(discount.reshape(-1))
+        next_mask = np.concatenate(
+            (decided.mask[:, 1:], np.ones((n_days, 1, n_actions), dtype=bool)), axis=1
+        )
+        parts["mask"].append(next_mask.reshape(-1, n_actions))
+        parts["source"].append(np.full(n_days * per_day, s, dtype=np.int8))
+        offset += n_days * per_day
+    if offset == 0:
+        raise InputError("decision transitions: the sets hold no day")
+    joined = {key: np.concatenate(value) for key, value in parts.items()}
+    return Transitions(
+        kind=objective.kind,
+        observations=joined["obs"].astype(np.float32),
+        stack_index=joined["stack"].astype(np.int32),
+        next_stack_index=joined["next"].astype(np.int32),
+        action=joined["action"].astype(np.int64),
+        reward=joined["reward"].astype(np.float32),
+        done=joined["done"],
+        day=joined["day"],
+        split=joined["split"].astype(np.int8),
+        problem_config=decision,
+        reward_config=objective,
+        dataset_sha256=dataset_sha256,
+        discount=joined["discount"],
+        next_mask=joined["mask"],
+        source=joined["source"],
+        sources=tuple(names),
+    )
+
+
+def _day_ends(done: NDArray[np.bool_]) -> NDArray[np.int64]:
+    """For each row the index of the last row of its day (the next ``done``)."""
+    ends = np.flatnonzero(done)
+    if not len(ends) or ends[-1] != len(done) - 1:
+        raise InputError("transitions must end each day with done")
+    result: NDArray[np.int64] = ends[np.searchsorted(ends, np.arange(len(done)))]
+    return result
+
+
+def n_step(transitions: Transitions, n: int) -> Transitions:
+    """The n-step version of decision transitions (n = 1: themselves).
+
+    Row t's reward becomes :math:`\\sum_{m<n'} (\\prod_{l<m} γ_{t+l}) r_{t+m}`, its
+    successor the one of row :math:`t + n' - 1`, its discount :math:`\\prod_{m<n'}
+    γ_{t+m}` and ``done`` that row's, with :math:`n' = \\min(n, \\text{rows to the day's
+    end})`: the bootstrap never crosses midnight.
+    """
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise InputError(f"--n-step {n!r}: give a positive integer")
+    if n == 1:
+        return transitions
+    if transitions.discount is None:
+        raise InputError("n-step returns need decision transitions (with their discounts)")
+    end = _day_ends(transitions.done)
+    rows = np.arange(len(transitions))
+    reward = np.zeros(len(rows), dtype=np.float64)
+    factor = np.ones(len(rows), dtype=np.float64)
+    last = rows.copy()
+    for m in range(n):
+        at = np.minimum(rows + m, end)
+        active = rows + m <= end
+        reward += np.where(active, factor * transitions.reward[at], 0.0)
+        last = np.where(active, at, last)
+        factor = np.where(active, factor * transitions.discount[at], factor)
+    return replace(
+        transitions,
+        reward=reward.astype(np.float32),
+        next_stack_index=transitions.next_stack_index[last],
+        done=transitions.done[last],
+        discount=factor.astype(np.float32),
+        next_mask=None if transitions.next_mask is None else transitions.next_mask[last],
+    )
+
+
+def monte_carlo_returns(transitions: Transitions) -> NDArray[np.float64]:
+    """``(N,)`` each row's return to the end of its day,
+    :math:`G_t = r_t + γ_t G_{t+1}` (0 after ``done``), from the one-step rows."""
+    if transitions.discount is None:
+        discount = np.full(len(transitions), 1.0)
+    else:
+        discount = transitions.discount.astype(np.float64)
+    _day_ends(transitions.done)
+    returns = np.zeros(len(transitions), dtype=np.float64)
+    following = 0.0
+    reward = transitions.reward.astype(np.float64)
+    for t in range(len(transitions) - 1, -1, -1):
+        if transitions.done[t]:
+            following = 0.0
+        following = reward[t] + discount[t] * following
+        returns[t] = following
+    return returns

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 import pickle
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
@@ -36,6 +37,7 @@ __all__ = [
     "LearnerConfig",
     "Loss",
     "TensorBatch",
+    "masked",
     "registered_learners",
 ]
 
@@ -55,6 +57,9 @@ class Batch(Protocol):
     (B,) int64; ``reward`` (B,) float32 (reward units per step); ``done`` (B,) float32
     (1 at the end of an episode: no bootstrap); ``weights`` (B,) float32 importance
     weights that multiply the per-sample losses (all ones for uniform sampling).
+    Decision transitions add ``discount`` (B,) float32, the successor's discount
+    :math:`γ^k` (replacing the learner's γ), and ``next_mask`` (B, n_actions) bool, the
+    actions the start mask allows at :math:`s'`; both are None otherwise.
     """
 
     @property
@@ -69,6 +74,10 @@ class Batch(Protocol):
     def done(self) -> NDArray[np.float32]: ...
     @property
     def weights(self) -> NDArray[np.float32]: ...
+    @property
+    def discount(self) -> NDArray[np.float32] | None: ...
+    @property
+    def next_mask(self) -> NDArray[np.bool_] | None: ...
 
 
 class TensorBatch(NamedTuple):
@@ -80,6 +89,13 @@ class TensorBatch(NamedTuple):
     next_obs: Tensor
     done: Tensor
     weights: Tensor
+    discount: Tensor | None = None
+    next_mask: Tensor | None = None
+
+
+def masked(q: Tensor, mask: Tensor | None) -> Tensor:
+    """``q`` (B, A) with the actions ``mask`` (B, A) forbids set to −∞ (None: all allowed)."""
+    return q if mask is None else q.masked_fill(~mask, -math.inf)
 
 
 @dataclass(frozen=True)
@@ -123,7 +139,11 @@ class LearnerConfig:
         adds it, without building it into the graph); the logged ``loss`` leaves the
         penalty out.
     target_update_interval
-        Updates between hard copies of the online network into the target (12,000).
+        Updates between hard copies of the online network into the target (12,000);
+        unused when ``target_tau`` > 0.
+    target_tau
+        τ of soft (Polyak) target updates after every update,
+        :math:`θ^- \\leftarrow τ θ + (1 - τ) θ^-` (0: hard copies, the paper's).
     loss
         Per-sample TD loss, ``"huber"`` (δ = ``huber_delta``) or ``"mse"`` (δ²).
     huber_delta
@@ -142,6 +162,7 @@ class LearnerConfig:
     adam_eps: float = 1e-8
     l2: float = 1e-6
     target_update_interval: int = 12_000
+    target_tau: float = 0.0
     loss: str = "huber"
     huber_delta: float = 1.0
     network: QNetworkConfig = field(default_factory=_default_network)
@@ -158,6 +179,8 @@ class LearnerConfig:
                 raise InputError(f"learner {name} is {getattr(self, name)!r}: it must be > 0")
         if not self.l2 >= 0.0:
             raise InputError(f"learner l2 is {self.l2!r}: it must be >= 0")
+        if not 0.0 <= self.target_tau <= 1.0:
+            raise InputError(f"learner target_tau is {self.target_tau!r}: it must lie in [0, 1]")
         if self.loss not in TD_LOSSES:
             raise InputError(f"learner loss {self.loss!r}: expected one of {', '.join(TD_LOSSES)}")
         if not isinstance(self.network, QNetworkConfig):
@@ -254,6 +277,8 @@ class Learner:
             self.online = QNetwork(config.network)
         self.target = copy.deepcopy(self.online)
         self.target.requires_grad_(False)
+        self._online_params: list[Tensor] = list(self.online.parameters())
+        self._target_params: list[Tensor] = list(self.target.parameters())
         self.optimizer = torch.optim.Adam(
             self.online.parameters(),
             lr=config.learning_rate,
@@ -290,6 +315,8 @@ class Learner:
         obs = np.asarray(batch.obs)
         n = int(obs.shape[0]) if obs.ndim else 0
         stacked = (n, c.stack, c.n_features)
+        discount = getattr(batch, "discount", None)
+        next_mask = getattr(batch, "next_mask", None)
         return TensorBatch(
             obs=_tensor(obs, np.float32, "obs", stacked),
             action=_tensor(batch.action, np.int64, "action", (n,)),
@@ -297,7 +324,17 @@ class Learner:
             next_obs=_tensor(batch.next_obs, np.float32, "next_obs", stacked),
             done=_tensor(batch.done, np.float32, "done", (n,)),
             weights=_tensor(batch.weights, np.float32, "weights", (n,)),
+            discount=None if discount is None else _tensor(discount, np.float32, "discount", (n,)),
+            next_mask=None
+            if next_mask is None
+            else _tensor(next_mask, np.bool_, "next_mask", (n, c.n_actions)),
         )
+
+    def bootstrap(self, t: TensorBatch) -> Tensor:
+        """(B,) the weight of the successor's value: :math:`γ (1 - d)`, with the batch's own
+        discounts :math:`γ^k` in place of γ where it has them."""
+        gamma = self.config.gamma if t.discount is None else t.discount
+        return gamma * (1.0 - t.done)
 
     def update(self, batch: Batch) -> dict[str, float]:
         """One gradient step on ``batch``; returns ``loss``, ``q_mean``, ``td_abs_mean`` and
@@ -321,10 +358,16 @@ class Learner:
                 w.grad.add_(w, alpha=2.0 * self.config.l2)
 
     def step(self) -> None:
-        """One Adam step; the hard target copy every ``target_update_interval`` updates."""
+        """One Adam step; then the soft target update (``target_tau`` > 0), or the hard
+        copy every ``target_update_interval`` updates."""
         self.optimizer.step()
         self.n_updates += 1
-        if self.n_updates % self.config.target_update_interval == 0:
+        if self.config.target_tau > 0.0:
+            with torch.no_grad():
+                torch._foreach_lerp_(
+                    self._target_params, self._online_params, self.config.target_tau
+                )
+        elif self.n_updates % self.config.target_update_interval == 0:
             self.sync_target()
 
     def record(self, loss: Loss) -> dict[str, float]:
@@ -372,19 +415,33 @@ class Learner:
         """Online Q-values (B, n_actions), the mean over the heads."""
         return self.online(obs).mean(dim=1)
 
-    def action_tensor(self, obs: Tensor) -> Tensor:
-        """Greedy actions (B,) of the online network."""
-        return self.q_tensor(obs).argmax(dim=1)
+    def action_tensor(self, obs: Tensor, mask: Tensor | None = None) -> Tensor:
+        """Greedy actions (B,) of the online network among the actions ``mask`` allows."""
+        return masked(self.q_tensor(obs), mask).argmax(dim=1)
 
     def q_values(self, obs_batch: ArrayLike) -> NDArray[np.float32]:
         """Online Q-values (B, n_actions) float32 of ``obs_batch`` (head mean for REM)."""
         with torch.inference_mode():
             return self.q_tensor(self.obs_tensor(obs_batch)).numpy()
 
-    def act(self, obs_batch: ArrayLike) -> NDArray[np.int64]:
-        """Greedy actions (B,) int64 of ``obs_batch`` (B, stack, n_features)."""
+    def mask_tensor(self, mask: ArrayLike | None, batch: int) -> Tensor | None:
+        """``mask`` (B, n_actions) as a bool tensor (None stays None); InputError otherwise."""
+        if mask is None:
+            return None
+        allowed = np.asarray(mask, dtype=bool)
+        if allowed.shape != (batch, self.config.network.n_actions) or not allowed.any(1).all():
+            raise InputError(
+                f"action mask of shape {allowed.shape}: expected ({batch}, "
+                f"{self.config.network.n_actions}) with an allowed action in every row"
+            )
+        return torch.from_numpy(np.ascontiguousarray(allowed))
+
+    def act(self, obs_batch: ArrayLike, mask: ArrayLike | None = None) -> NDArray[np.int64]:
+        """Greedy actions (B,) int64 of ``obs_batch`` (B, stack, n_features), among the
+        actions ``mask`` (B, n_actions) allows (None: all)."""
         with torch.inference_mode():
-            actions = self.action_tensor(self.obs_tensor(obs_batch)).numpy()
+            obs = self.obs_tensor(obs_batch)
+            actions = self.action_tensor(obs, self.mask_tensor(mask, len(obs))).numpy()
         return actions.astype(np.int64, copy=False)
 
     # ------------------------------------------------------------------ checkpoints

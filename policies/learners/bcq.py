@@ -17,7 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 from torch import Tensor
 from torch.nn.functional import cross_entropy
 
-from policies.learners.base import LearnerConfig, Loss, TensorBatch
+from policies.learners.base import LearnerConfig, Loss, TensorBatch, masked
 from policies.learners.dqn import DoubleDQN, DoubleDQNConfig
 from policies.networks import QNetworkConfig
 from simulator.errors import InputError
@@ -80,22 +80,26 @@ class BCQ(DoubleDQN):
     config_class: ClassVar[type[LearnerConfig]] = BCQConfig
     config: BCQConfig
 
-    def allowed(self, logits: Tensor) -> Tensor:
-        """Mask (B, A): π(a|s) / max π(·|s) > τ, computed in log space."""
+    def allowed(self, logits: Tensor, mask: Tensor | None = None) -> Tensor:
+        """Mask (B, A): π(a|s) / max π(·|s) > τ, computed in log space; with a start mask,
+        among the actions it allows (the ratio to the likeliest of those, which is
+        always allowed)."""
         if self.config.threshold == 0.0:  # every ratio is > 0; log 0 would not compare
-            return torch.ones_like(logits, dtype=torch.bool)
-        log_pi = logits.log_softmax(dim=1)
+            ones = torch.ones_like(logits, dtype=torch.bool)
+            return ones if mask is None else mask
+        log_pi = masked(logits.log_softmax(dim=1), mask)
         log_ratio = log_pi - log_pi.max(dim=1, keepdim=True).values
         return log_ratio > math.log(self.config.threshold)
 
-    def masked_argmax(self, q: Tensor, logits: Tensor) -> Tensor:
-        """argmax (B,) of ``q`` (B, A) over the actions :meth:`allowed` by ``logits``."""
-        return q.masked_fill(~self.allowed(logits), -math.inf).argmax(dim=1)
+    def masked_argmax(self, q: Tensor, logits: Tensor, mask: Tensor | None = None) -> Tensor:
+        """argmax (B,) of ``q`` (B, A) over the actions :meth:`allowed` by ``logits`` (and
+        the start ``mask``)."""
+        return q.masked_fill(~self.allowed(logits, mask), -math.inf).argmax(dim=1)
 
     def next_action(self, t: TensorBatch) -> Tensor:
         """a* (B,): the online network's best next action among the allowed ones."""
         q_next, logits_next = self.online.q_and_logits(t.next_obs)
-        return self.masked_argmax(q_next[:, 0], logits_next)
+        return self.masked_argmax(q_next[:, 0], logits_next, t.next_mask)
 
     def compute_loss(self, t: TensorBatch) -> Loss:
         """TD loss + imitation NLL + β · mean squared logit, per sample, weighted."""
@@ -115,10 +119,10 @@ class BCQ(DoubleDQN):
         return Loss((t.weights * per_sample).mean(), q.detach(), (y - q).detach(), terms)
 
     # ------------------------------------------------------------------ acting
-    def action_tensor(self, obs: Tensor) -> Tensor:
+    def action_tensor(self, obs: Tensor, mask: Tensor | None = None) -> Tensor:
         """argmax of Q over the allowed actions (B,)."""
         q, logits = self.online.q_and_logits(obs)
-        return self.masked_argmax(q[:, 0], logits)
+        return self.masked_argmax(q[:, 0], logits, mask)
 
     def behaviour_probs(self, obs_batch: ArrayLike) -> NDArray[np.float32]:
         """π(a|s) (B, n_actions) of the imitation head."""

@@ -8,7 +8,7 @@ from typing import ClassVar
 import torch
 from torch import Tensor
 
-from policies.learners.base import Learner, LearnerConfig, Loss, TensorBatch
+from policies.learners.base import Learner, LearnerConfig, Loss, TensorBatch, masked
 
 __all__ = ["DQN", "DQNConfig", "DoubleDQN", "DoubleDQNConfig"]
 
@@ -22,8 +22,10 @@ class DQNConfig(LearnerConfig):
         y = r + γ\\,(1 - d)\\,\\max_{a'} Q_{θ^-}(s', a'), \\qquad
         L(θ) = \\frac1B \\sum_i w_i\\, \\mathrm{Huber}_δ\\big(y_i - Q_θ(s_i, a_i)\\big),
 
-    θ⁻ the target network, copied from θ every ``target_update_interval`` updates, w the
-    importance weights of the batch. Defaults: SIMIL paper, Table 1 (see
+    θ⁻ the target network, copied from θ every ``target_update_interval`` updates (or
+    moved towards it by ``target_tau``), w the importance weights of the batch. On
+    decision transitions γ is each transition's own :math:`γ^k` and the max runs over the
+    actions the start mask allows at s′. Defaults: SIMIL paper, Table 1 (see
     :class:`~policies.learners.base.LearnerConfig` for every field).
     """
 
@@ -49,8 +51,8 @@ class DQN(Learner):
 
     def compute_target(self, t: TensorBatch) -> Tensor:
         """y (B,) = r + γ(1 − d) max_a' Q_target(s', a') (call without gradients)."""
-        next_q = self.target(t.next_obs)[:, 0]
-        return t.reward + self.config.gamma * (1.0 - t.done) * next_q.max(dim=1).values
+        next_q = masked(self.target(t.next_obs)[:, 0], t.next_mask)
+        return t.reward + self.bootstrap(t) * next_q.max(dim=1).values
 
     def compute_loss(self, t: TensorBatch) -> Loss:
         """Weighted TD loss of Q(s, a) against :meth:`compute_target` (no gradient through y)."""
@@ -67,10 +69,10 @@ class DoubleDQN(DQN):
     config_class: ClassVar[type[LearnerConfig]] = DoubleDQNConfig
 
     def next_action(self, t: TensorBatch) -> Tensor:
-        """a* (B,) = argmax_a' Q_online(s', a')."""
-        return self.online(t.next_obs)[:, 0].argmax(dim=1)
+        """a* (B,) = argmax_a' Q_online(s', a') over the allowed a'."""
+        return masked(self.online(t.next_obs)[:, 0], t.next_mask).argmax(dim=1)
 
     def compute_target(self, t: TensorBatch) -> Tensor:
         """y (B,) = r + γ(1 − d) Q_target(s', a*) (call without gradients)."""
         next_q = self.target(t.next_obs)[:, 0].gather(1, self.next_action(t)[:, None])
-        return t.reward + self.config.gamma * (1.0 - t.done) * next_q.squeeze(1)
+        return t.reward + self.bootstrap(t) * next_q.squeeze(1)

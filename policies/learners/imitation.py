@@ -316,7 +316,7 @@ def day_returns(transitions: Transitions, split: str | None = "train") -> DayRet
         np.float64
     )
     steps = np.bincount(inverse).astype(np.int64)
-    complete = steps == transitions.problem_config.episode_steps
+    complete: NDArray[np.bool_] = steps == transitions.rows_per_day
     return DayReturns(days.astype(np.int64), returns, steps, complete)
 
 

@@ -10,7 +10,7 @@ import torch
 from numpy.typing import ArrayLike, NDArray
 from torch import Tensor
 
-from policies.learners.base import Batch, LearnerConfig, Loss, TensorBatch
+from policies.learners.base import Batch, LearnerConfig, Loss, TensorBatch, masked
 from policies.learners.dqn import DQN, DQNConfig
 from policies.networks import QNetworkConfig
 from simulator.errors import InputError
@@ -37,11 +37,17 @@ class REMConfig(DQNConfig):
     The policy acts greedily on the head mean :math:`\\frac1K \\sum_k Q_{θ,k}`. K is
     ``network.heads``: 5 (SIMIL paper, Table 1, which also gives the Huber loss); the
     other defaults are those of :class:`~policies.learners.base.LearnerConfig`.
+
+    ``double``: the next action is the online mixture's best,
+    :math:`a^* = \\arg\\max_{a'} \\sum_k α_k Q_{θ,k}(s', a')`, valued by the target
+    mixture (van Hasselt et al.'s correction of the max's overestimation; False: the
+    paper's REM).
     """
 
     multi_head: ClassVar[bool] = True
 
     network: QNetworkConfig = field(default_factory=_rem_network)
+    double: bool = False
 
 
 class REM(DQN):
@@ -49,6 +55,7 @@ class REM(DQN):
 
     algo: ClassVar[str] = "rem"
     config_class: ClassVar[type[LearnerConfig]] = REMConfig
+    config: REMConfig
 
     def draw_alpha(self) -> Tensor:
         """α (K,): uniform draws normalised to sum 1, from the learner's generator."""
@@ -68,7 +75,13 @@ class REM(DQN):
         """y (B,) = r + γ(1 − d) max_a' Σ_k α_k Q_target,k(s', a'); α = head mean if None."""
         next_heads = self.target(t.next_obs)  # (B, K, A)
         next_q = next_heads.mean(dim=1) if alpha is None else alpha @ next_heads
-        return t.reward + self.config.gamma * (1.0 - t.done) * next_q.max(dim=1).values
+        if self.config.double:  # the online mixture picks, the target values
+            online = self.online(t.next_obs)
+            picked = online.mean(dim=1) if alpha is None else alpha @ online
+            best = masked(picked, t.next_mask).argmax(dim=1, keepdim=True)
+            return t.reward + self.bootstrap(t) * next_q.gather(1, best).squeeze(1)
+        next_q = masked(next_q, t.next_mask)
+        return t.reward + self.bootstrap(t) * next_q.max(dim=1).values
 
     def compute_loss(self, t: TensorBatch, alpha: Tensor | None = None) -> Loss:
         """Weighted Huber loss of Q_α(s, a) against y_α; α drawn if None (one per batch)."""

@@ -110,6 +110,9 @@ class Batch:
     weights
         ``(B,)`` float32 importance-sampling weights in (0, 1], max-normalised over the
         batch (all 1 for uniform replay): multiply each transition's loss by its weight.
+    discount, next_mask
+        Decision transitions: ``(B,)`` the successors' discounts and ``(B, A)`` their
+        start masks (None for the paper's minute transitions).
     """
 
     indices: NDArray[np.int64]
@@ -119,6 +122,8 @@ class Batch:
     next_obs: NDArray[np.float32]
     done: NDArray[np.float32]
     weights: NDArray[np.float32]
+    discount: NDArray[np.float32] | None = None
+    next_mask: NDArray[np.bool_] | None = None
 
 
 @dataclass(frozen=True)
@@ -388,6 +393,8 @@ class Replay(ABC):
             next_obs=t.observations[t.next_stack_index[index]],
             done=t.done[index].astype(np.float32),
             weights=weights,
+            discount=None if t.discount is None else t.discount[index],
+            next_mask=None if t.next_mask is None else t.next_mask[index],
         )
 
     def _positions(

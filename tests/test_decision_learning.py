@@ -1,0 +1,199 @@
+"""Learning the objective decision problem: masked targets, discounts, soft target updates,
+the acting wrapper, the collected sets and the training job end to end (small seeded data)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from policies.catalog import load_policy
+from policies.collection import (
+    CollectionConfig,
+    DecisionBehaviour,
+    build_decision_sets,
+    objective_config,
+    play_days,
+    save_decision_sets,
+)
+from policies.decision_policy import DecisionAgent
+from policies.evaluation import EvalConfig, evaluate
+from policies.learners import make_learner
+from policies.operator_policy import OperatorPolicy
+from policies.replay.buffers import Batch
+from policies.training import TrainConfig, train
+from simulator.dataset import read_dataset, write_dataset
+from simulator.decisions import DecisionConfig
+from simulator.env import EnvConfig
+from simulator.errors import InputError
+from simulator.transitions import decision_transitions, monte_carlo_returns
+
+ACTIONS = ("NOP", "NP1", "NP2", "NP3", "NP4")
+NETWORK = {"n_features": 16, "stack": 4, "encoder": "mlp", "hidden": (8,)}
+
+
+def _batch(n: int = 3, mask: np.ndarray | None = None) -> Batch:
+    rng = np.random.default_rng(1)
+    return Batch(
+        indices=np.arange(n),
+        obs=rng.random((n, 4, 16), dtype=np.float32),
+        action=np.array([0, 2, 4][:n]),
+        reward=np.array([-1.0, -0.5, -2.0][:n], dtype=np.float32),
+        next_obs=rng.random((n, 4, 16), dtype=np.float32),
+        done=np.array([0.0, 0.0, 1.0][:n], dtype=np.float32),
+        weights=np.ones(n, dtype=np.float32),
+        discount=np.array([1.0, 0.5, 0.0][:n], dtype=np.float32),
+        next_mask=mask,
+    )
+
+
+def test_targets_use_the_discounts_and_the_start_mask():
+    learner = make_learner("dqn", network=NETWORK, gamma=0.9)
+    mask = np.array([[True, False, True, False, False]] * 3)
+    batch = _batch(mask=mask)
+    with torch.no_grad():
+        next_q = learner.target(torch.from_numpy(batch.next_obs))[:, 0].numpy()
+    allowed = np.where(mask, next_q, -np.inf).max(axis=1)
+    expected = batch.reward + batch.discount * (1 - batch.done) * allowed
+    np.testing.assert_allclose(learner.td_target(batch), expected, rtol=1e-6)
+    rem = make_learner("rem", network=NETWORK)
+    with torch.no_grad():
+        heads = rem.target(torch.from_numpy(batch.next_obs)).numpy()
+    alpha = np.array([0.2, 0.2, 0.2, 0.2, 0.2], dtype=np.float32)
+    mixed = np.where(mask, np.einsum("k,bka->ba", alpha, heads), -np.inf).max(axis=1)
+    np.testing.assert_allclose(
+        rem.td_target(batch, alpha=alpha), batch.reward + batch.discount * mixed, rtol=1e-5
+    )
+
+
+def test_bcq_picks_among_the_start_mask_by_the_likeliest_allowed_action():
+    bcq = make_learner("bcq", network=NETWORK, threshold=0.5)
+    logits = torch.log(torch.tensor([[0.05, 0.05, 0.8, 0.06, 0.04]]))
+    mask = torch.tensor([[True, True, False, True, True]])  # NP2 started, not running
+    # without NP2 the likeliest allowed is NP3 (0.06): NOP and NP1 (0.05) pass 0.5 × 0.06
+    assert bcq.allowed(logits, mask).tolist() == [[True, True, False, True, True]]
+    assert bcq.allowed(logits).tolist() == [[False, False, True, False, False]]
+
+
+def test_soft_target_updates_move_the_target_by_tau():
+    learner = make_learner("dqn", network=NETWORK, target_tau=0.25, learning_rate=1e-2)
+    before = [p.detach().clone() for p in learner.target.parameters()]
+    learner.update(_batch())
+    for old, target, online in zip(
+        before, learner.target.parameters(), learner.online.parameters(), strict=True
+    ):
+        torch.testing.assert_close(target, 0.75 * old + 0.25 * online.detach())
+
+
+def test_the_agent_holds_its_decisions_and_never_restarts_a_pump(generated):
+    learner = make_learner("rem", seed=3, network=NETWORK)
+    rng = np.random.default_rng(7)
+    # a learner that picks any action the start mask allows: the wrapper must hold it for
+    # the interval and never restart a pump
+    learner.act = lambda obs, mask: np.array(  # type: ignore[method-assign]
+        [rng.choice(np.flatnonzero(row)) for row in mask], dtype=np.int64
+    )
+    agent = DecisionAgent(learner, DecisionConfig())
+    evaluation = evaluate(agent, generated, EvalConfig(split="train"), days=[0, 1, 2])
+    actions = evaluation.actions
+    changes = np.flatnonzero((np.diff(actions, axis=1) != 0).any(axis=0)) + 1
+    assert changes.size and (changes % 15 == 0).all()  # only at decision minutes
+    for day in actions:
+        for pump in range(1, 5):
+            on = day == pump
+            starts = int((on[1:] & ~on[:-1]).sum())
+            assert starts <= 1, f"pump {pump} started {starts} times"
+    assert agent.decisions.tolist() == [96, 96, 96]
+
+
+def test_a_perturbed_operator_plays_on_the_decision_grid(generated):
+    config = DecisionConfig()
+    behaviour = DecisionBehaviour(OperatorPolicy(seed=2), config, epsilon=0.5, seed=2)
+    runs, seen = play_days(behaviour, generated, [0, 1], EnvConfig(split="train"))
+    assert runs.level_m.shape == (2, 1440) and seen.shape == (2, 1440, 10)
+    assert (np.diff(runs.action, axis=1)[:, [k for k in range(1439) if (k + 1) % 15]] == 0).all()
+    assert behaviour.perturbations.min() >= 10  # about 96 × 0.5 decisions, holds included
+    # the level integrates the engine's own steps: each start is the previous end
+    np.testing.assert_allclose(runs.level_m[:, 1:], runs.level_end_m[:, :-1])
+
+
+@pytest.fixture(scope="module")
+def objective_set(generated, tmp_path_factory):
+    """The session's four weeks (the last seven the evaluation split) with its decision sets:
+    the operators, one perturbed copy and SIMIL, built once."""
+    frame = generated.frame.copy()
+    frame.loc[frame.index[-7 * 1440 :], "split"] = "eval"
+    path = tmp_path_factory.mktemp("objective") / "set"
+    write_dataset(path, frame, {"source": "test"}, ACTIONS, 10.0)
+    dataset = read_dataset(path)
+    collection = CollectionConfig(copies=1, epsilon=0.3)
+    transitions, eta = build_decision_sets(
+        dataset, DecisionConfig(), objective_config(), collection
+    )
+    save_decision_sets(path, transitions, eta, collection)
+    return path
+
+
+def test_the_sets_return_minus_the_corrected_energy(objective_set):
+    """A perturbed day's undiscounted return × 60 kWh is minus the evaluation's corrected
+    energy of the same actions (when it keeps the limits)."""
+    dataset = read_dataset(objective_set)
+    config, objective = DecisionConfig(), objective_config()
+    behaviour = DecisionBehaviour(OperatorPolicy(seed=5), config, epsilon=0.1, seed=5)
+    runs, _ = play_days(behaviour, dataset, [0, 1, 2], EnvConfig(split="train"))
+    t = decision_transitions([("perturbed", runs)], config, objective)
+    day_returns = monte_carlo_returns(t)[::96]
+    replayed = evaluate(runs.action, dataset, EvalConfig(split="train"), days=[0, 1, 2])
+    days = replayed.days
+    clean = ~days["violating"] & days["quality_met"]
+    band = [bool((runs.level_m[i] > 3.3).all() and (runs.level_m[i] < 9.7).all()) for i in range(3)]
+    keep = clean.to_numpy() & np.array(band)
+    assert keep.any()
+    np.testing.assert_allclose(
+        -day_returns[keep] * objective.energy_scale_kwh,
+        days["corrected_energy_kwh"].to_numpy()[keep],
+        rtol=2e-5,
+    )
+
+
+def test_training_on_the_objective_reward_end_to_end(objective_set, tmp_path):
+    config = TrainConfig(algo="rem", reward="energy", steps=40, checkpoint_every=20,
+                         log_every=20, eval_days=1, encoder="mlp", batch_size=16)  # fmt: skip
+    result = train(objective_set, tmp_path / "run", config)
+    check = result.notes["value_check"]
+    assert check["rows"] == 21 * 96 and math.isfinite(check["relative_gap"])
+    assert result.notes["sets"] == ["operators", "perturbed", "simil"]
+    lines = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [x["kind"] for x in lines][-2:] == ["eval", "value_check"]
+    policy, info = load_policy(str(tmp_path / "run" / "policy.pt"))
+    assert isinstance(policy, DecisionAgent) and info.meta["n_step"] == 4
+    assert info.meta["decision"]["decision_minutes"] == 15
+    simil = train(objective_set, tmp_path / "simil", TrainConfig(
+        algo="simil-rem", reward="energy", steps=5, eval_days=0, rho=0.5, encoder="mlp",
+        sets=("simil",),
+    ))  # fmt: skip
+    assert simil.notes["sets"] == ["simil"] and simil.notes["simil"]["rho"] == 0.5
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"reward": "pi1", "decision_minutes": 15}, "the paper's rewards"),
+        ({"reward": "energy", "algo": "topr"}, "does not learn the objective reward"),
+        ({"reward": "pi1", "n_step": 3}, "--n-step is for the objective rewards"),
+        ({"reward": "energy", "sets": ("logs",)}, "--sets logs"),
+        ({"reward": "energy", "decision_minutes": 7}, "it must divide the day"),
+    ],
+)
+def test_bad_objective_runs_are_refused(changes, message):
+    with pytest.raises(InputError, match=message):
+        TrainConfig(**{"algo": "rem", "steps": 10, **changes})
+
+
+def test_a_run_with_another_interval_is_refused_before_any_work(objective_set, tmp_path):
+    config = TrainConfig(algo="rem", reward="energy", steps=5, decision_minutes=30)
+    with pytest.raises(InputError, match="decide every 15 min, not 30: rebuild them"):
+        train(objective_set, tmp_path / "run", config)
