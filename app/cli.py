@@ -509,7 +509,7 @@ def _train(args: argparse.Namespace) -> None:
         sets=tuple(s.strip() for s in (args.sets or "").split(",") if s.strip()),
         learning_rate=args.learning_rate, batch_size=args.batch_size,
         target_tau=args.target_tau, target_update_interval=args.target_update_interval,
-        encoder=args.encoder,
+        encoder=args.encoder, lr_schedule=args.lr_schedule,
     )  # fmt: skip
     phases = _PhaseBars()
     logger = logging.getLogger("policies.training")
@@ -852,7 +852,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--target-update-interval", type=int, metavar="C",
         help="hard target copies every C updates (the paper: 12000)",
     )  # fmt: skip
-    tr.add_argument("--encoder", choices=["lstm", "mlp"], help="network body (default lstm)")
+    tr.add_argument(
+        "--encoder", choices=["lstm", "mlp"],
+        help="network body (default: lstm for pi1/pi2, mlp for energy/cost)",
+    )  # fmt: skip
+    tr.add_argument(
+        "--lr-schedule", choices=["constant", "linear"],
+        help="learning rate: constant, or linear down to 5 %% (default: constant for "
+        "pi1/pi2, linear for energy/cost)",
+    )  # fmt: skip
     tr.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
     tr.add_argument("--json", action="store_true", help="print the summary as JSON")
     tr.set_defaults(handler=_train)

@@ -73,6 +73,7 @@ __all__ = [
     "sampling_runs",
     "sampling_table",
     "sampling_winner",
+    "value_checks",
     "winner_line",
 ]
 
@@ -523,6 +524,11 @@ def objective_table(
                     )
                     if shielded
                     else None,
+                    "overrides_per_day": mean_std(
+                        r["shielded"].get("overrides_per_day") for r in runs if r.get("shielded")
+                    )
+                    if shielded
+                    else None,
                     "value_gap": mean_std(c.get("relative_gap") for c in checks),
                     "seed_energy_pct": [f["energy_vs_recorded_pct"] for f in figures],
                 }
@@ -542,6 +548,7 @@ def objective_table(
                 "quality_missed_days_total": f["quality_missed_days"],
                 "pump_starts_per_day": mean_std([f["pump_starts_per_day"]]),
                 "interventions_per_day": None,
+                "overrides_per_day": None,
                 "value_gap": mean_std([]),
                 "seed_energy_pct": [f["energy_vs_recorded_pct"]],
             }
@@ -562,19 +569,23 @@ def objective_markdown(experiment: Mapping[str, Any]) -> str:
         "",
         "| policy | seeds | energy vs record % | seed spread pp | violating days (sum / worst "
         "seed) | min < 3 m | overflow min | quality missed days | starts/day | shield "
-        "interventions/day | value-check gap |",
+        "overrides/day (replaced min/day) | value-check gap |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in experiment["table"]:
         interventions = row["interventions_per_day"]
+        overrides = row.get("overrides_per_day")
+        shield = (
+            "—"
+            if interventions is None or overrides is None
+            else f"{_pm(overrides, 2)} ({interventions['mean']:.1f})"
+        )
         lines.append(
             f"| {row['policy']} | {row['seeds']} | {_pm(row['energy_vs_recorded_pct'], 2, True)} "
             f"| {row['seed_spread_pp']:.2f} | {row['violating_days_total']} / "
             f"{row['violating_days_max']} | {row['minutes_below_safety']:,.0f} | "
             f"{row['minutes_overflow']:,.0f} | {row['quality_missed_days_total']} | "
-            f"{_pm(row['pump_starts_per_day'])} | "
-            f"{'—' if interventions is None else _pm(interventions, 3)} | "
-            f"{_pm(row['value_gap'], 3)} |"
+            f"{_pm(row['pump_starts_per_day'])} | {shield} | {_pm(row['value_gap'], 3)} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -636,6 +647,27 @@ def rho_table(
     return table
 
 
+def value_checks(results: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """The runs' value checks (:func:`policies.training.value_check`, from their training
+    notes) by algorithm and reward, mean ± std over seeds; runs without one are left out."""
+    groups: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
+    for r in results:
+        check = (r.get("training") or {}).get("notes", {}).get("value_check")
+        if check:
+            groups.setdefault((_report_algo(r), str(r["reward"])), []).append(check)
+    return [
+        {
+            "algo": algo,
+            "reward": reward,
+            **{
+                key: mean_std(c.get(key) for c in checks)
+                for key in ("q_mean", "return_mean", "relative_gap", "correlation")
+            },
+        }
+        for (algo, reward), checks in groups.items()
+    ]
+
+
 def experiment_markdown(experiment: Mapping[str, Any]) -> str:
     """``experiment.md``: Table 2 beside the paper's, the ρ sensitivity, the best policy."""
     has_gap = experiment["optimum"] is not None
@@ -695,6 +727,21 @@ def experiment_markdown(experiment: Mapping[str, Any]) -> str:
         if has_gap:
             cells.append(_pm(row.get("gap_to_optimum_pct") or {}, 2, True))
         lines.append("| " + " | ".join(cells) + " |")
+    checks = value_checks(experiment.get("runs", []))
+    if checks:
+        lines += [
+            "",
+            "## Value check: Q of the logged actions against their Monte Carlo return",
+            "",
+            "| policy | reward | mean Q | mean return | relative gap | correlation |",
+            "|---|---|---|---|---|---|",
+        ]
+        for row in checks:
+            lines.append(
+                f"| {row['algo']} | {row['reward']} | {_pm(row['q_mean'])} | "
+                f"{_pm(row['return_mean'])} | {_pm(row['relative_gap'], 3)} | "
+                f"{_pm(row['correlation'], 3)} |"
+            )
     best = experiment["best_policy"]
     shares = experiment["table_3"]["ours"]
     lines += ["", "## Action shares (%, NOP / NP1 / NP2 / NP3 / NP4)", ""]
@@ -883,7 +930,7 @@ def _experiment_objective(args: argparse.Namespace) -> None:
     settings = {
         name: getattr(args, name)
         for name in ("n_step", "target_tau", "target_update_interval", "learning_rate",
-                     "batch_size", "encoder")
+                     "batch_size", "encoder", "lr_schedule")
         if getattr(args, name) is not None
     }  # fmt: skip
     runs = objective_runs(
@@ -1102,6 +1149,7 @@ def add_experiment_commands(
     objective.add_argument("--learning-rate", type=float, default=None, metavar="LR")
     objective.add_argument("--batch-size", type=int, default=None, metavar="B")
     objective.add_argument("--encoder", choices=("lstm", "mlp"), default=None)
+    objective.add_argument("--lr-schedule", choices=("constant", "linear"), default=None)
     objective.add_argument(
         "--no-optimum", action="store_true", help="leave out the perfect-foresight optimum"
     )

@@ -438,6 +438,7 @@ def _train_and_evaluate(task: Task) -> TaskResult:
         shielded = {
             "evaluation": behind.totals(),
             "interventions_per_day": float(shield.interventions.mean()),
+            "overrides_per_day": float(shield.overrides.mean()),
             "interventions": int(shield.total_interventions),
             "rescues": int(shield.rescues.sum()),
             "stops": int(shield.stops.sum()),

@@ -16,6 +16,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
+import pandas as pd
 from numpy.typing import NDArray
 
 from policies.collection import MinuteView
@@ -82,6 +83,27 @@ class DecisionAgent:
         self._held = np.zeros(len(dates), dtype=np.int64)
         self._seen = np.zeros(len(dates), dtype=bool)
         self.decisions = np.zeros(len(dates), dtype=np.int64)
+
+    def fresh(self) -> DecisionAgent:
+        """A new agent of the same learner, with its own episode state (one per request:
+        agents keep state, learners do not)."""
+        return DecisionAgent(self.learner, self.decision, self.view.problem)
+
+    def resume(
+        self,
+        time: pd.Timestamp,
+        running: int,
+        started: Sequence[bool],
+        demand_so_far_m3: float,
+        quality_met: bool,
+    ) -> None:
+        """One episode standing at ``time`` (after 00:00) of its day: the pump running, the
+        pumps started today, the demand delivered since midnight (m³), the quality flag.
+        The next call decides at once (then on the decision grid)."""
+        self.start_days([pd.Timestamp(time).normalize()])
+        step = int((time - time.normalize()).total_seconds()) // self.decision.step_seconds
+        if step > 0:
+            self.tracker.resume(0, step, running, started, demand_so_far_m3, quality_met)
 
     def observe(self, obs: NDArray[np.float32]) -> NDArray[np.bool_]:
         """Take the minute observations; ``(B,)`` which episodes decide now."""

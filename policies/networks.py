@@ -66,6 +66,10 @@ class QNetworkConfig:
         Activation of the dense layers, a key of :data:`ACTIVATIONS` (``"relu"``).
     imitation_head
         Add BCQ's imitation head (logits over the actions) on the trunk.
+    dueling
+        Split each Q-head into a state value and action advantages (Wang et al. 2016),
+        :math:`Q_k(s, a) = V_k(s) + A_k(s, a) - \\frac{1}{|A|}\\sum_{a'} A_k(s, a')`: the
+        value of a state can be large (a day's energy) beside small gaps between actions.
     """
 
     n_features: int = _PROBLEM.n_features
@@ -77,6 +81,7 @@ class QNetworkConfig:
     heads: int = 1
     activation: str = "relu"
     imitation_head: bool = False
+    dueling: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "hidden", tuple(self.hidden))  # a list from JSON
@@ -139,6 +144,7 @@ class QNetwork(nn.Module):
             width = units
         self.dense = nn.Sequential(*layers)
         self.q_head = nn.Linear(width, c.heads * c.n_actions)
+        self.value_head = nn.Linear(width, c.heads) if c.dueling else None
         self.imitation = nn.Linear(width, c.n_actions) if c.imitation_head else None
 
     def trunk(self, obs: Tensor) -> Tensor:
@@ -152,8 +158,11 @@ class QNetwork(nn.Module):
 
     def q_from_trunk(self, z: Tensor) -> Tensor:
         """Q-values (B, heads, n_actions) of trunk features ``z``."""
-        q: Tensor = self.q_head(z)
-        return q.view(-1, self.config.heads, self.config.n_actions)
+        q: Tensor = self.q_head(z).view(-1, self.config.heads, self.config.n_actions)
+        if self.value_head is None:
+            return q
+        value: Tensor = self.value_head(z).view(-1, self.config.heads, 1)
+        return value + q - q.mean(dim=2, keepdim=True)
 
     def forward(self, obs: Tensor) -> Tensor:
         """Q-values (B, heads, n_actions) of observations ``obs`` (B, stack, n_features)."""

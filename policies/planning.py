@@ -100,6 +100,7 @@ import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 
 from policies.catalog import OPERATOR, OPTIMUM, SHIELD_PREFIX, PolicyInfo, load_policy
+from policies.decision_policy import DecisionAgent
 from policies.evaluation import RECORDED
 from policies.learners import Learner
 from policies.mpc import (
@@ -174,7 +175,7 @@ MAX_DEMAND_M3H = 20_000.0
 OPTIMUM_RECOMMENDATION_HOURS = 24.0
 
 ScoreKind = Literal["q_value", "vote_share", "choice"]
-PolicyKind = Literal["learner", "simil", "operator", "optimum", "mpc", "callable"]
+PolicyKind = Literal["learner", "decision", "simil", "operator", "optimum", "mpc", "callable"]
 BatchedPolicy = Callable[[NDArray[np.float32]], NDArray[np.int64]]
 _SECONDS_PER_DAY = 86_400
 
@@ -455,12 +456,13 @@ class PlannedPolicy:
         Its label (``rem-pi1-s0``, ``simil-k5``, ``operator``, ``optimum``; with
         ``shield:`` when shielded).
     kind
-        ``learner``, ``simil``, ``operator``, ``optimum`` or ``callable``.
+        ``learner``, ``decision`` (a learner of the objective decision problem, deciding
+        every ``decision_minutes``), ``simil``, ``operator``, ``optimum`` or ``callable``.
     shielded
         The spec asked for the safety shield (``shield:…``).
     problem
         The observation layout and normalisation bounds the policy reads.
-    learner, simil, callable
+    learner, simil, callable, decision
         The policy itself, for the kinds that have one.
     info
         Its provenance.
@@ -475,6 +477,7 @@ class PlannedPolicy:
     learner: Learner | None = None
     simil: SimilPolicy | None = None
     callable: BatchedPolicy | None = None
+    decision: DecisionAgent | None = None
 
     @classmethod
     def of_callable(
@@ -486,6 +489,8 @@ class PlannedPolicy:
 
     def batched(self) -> BatchedPolicy:
         """The batched callable of a deciding policy (learner, SIMIL, callable)."""
+        if self.decision is not None:
+            return self.decision
         if self.learner is not None:
             return self.learner.act
         if self.simil is not None:
@@ -525,6 +530,8 @@ def load_planning_policy(spec: str) -> PlannedPolicy:
         return PlannedPolicy(text, name, "mpc", shielded, default, info)
     if inner == OPERATOR:
         return PlannedPolicy(text, name, "operator", shielded, default, info)
+    if isinstance(policy, DecisionAgent):
+        return PlannedPolicy(text, name, "decision", shielded, default, info, decision=policy)
     owner = getattr(policy, "__self__", None)
     if isinstance(owner, Learner):
         raw = owner.meta.get("problem")
@@ -659,6 +666,26 @@ def _operator_at(
         emulation.act(level)
     emulation.action = now.running
     return emulation
+
+
+def _resume_agent(planned: DecisionAgent, now: _Now, model: PumpModel) -> DecisionAgent:
+    """A fresh copy of the decision agent standing at ``now``: the pumps used today count as
+    started, the demand since 00:00 is the history's where it reaches back, else the demand
+    model's."""
+    agent = planned.fresh()
+    step = now.step_seconds
+    midnight = now.time.normalize()
+    before = int((now.time - midnight).total_seconds()) // step
+    so_far = expected_demand_m3h(midnight, max(before, 1), step)[:before].copy()
+    known = min(before, len(now.history_demand_m3h))
+    if known:
+        so_far[before - known :] = now.history_demand_m3h[len(now.history_demand_m3h) - known :]
+    started = [pump in now.pumps_used_today for pump in model.pump_names]
+    agent.resume(
+        now.time, now.running, started, float(so_far.sum() * step / 3600.0),
+        now.quality_met_today,
+    )  # fmt: skip
+    return agent
 
 
 def _day_table(
@@ -826,7 +853,13 @@ def recommend(
         scores = _one_hot(model, proposed)
     else:
         obs = _tracker(planned.problem, now).observe(now.level_m, now.demand_m3h)[None]
-        if planned.learner is not None:
+        if planned.decision is not None:
+            agent = _resume_agent(planned.decision, now, model)
+            proposed = int(agent(obs)[0])
+            q, _ = agent.q_values()
+            scores = q[0].astype(np.float64)
+            score_kind = "q_value"
+        elif planned.learner is not None:
             learner = planned.learner
             q = learner.q_values(obs)[0]
             scores = q.astype(np.float64)
@@ -1306,6 +1339,8 @@ def _rollout(
     elif planned.kind == "operator":
         emulation = _operator_at(now, engine, tables[days[0]])
         decide = _OperatorDecider(emulation, planned.problem)
+    elif planned.decision is not None:
+        decide = _resume_agent(planned.decision, now, model)
     else:
         decide = planned.batched()
     guard: SafetyShield | None = None

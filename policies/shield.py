@@ -426,6 +426,9 @@ class SafetyShield:
     interventions
         ``(B,)`` steps at which the shield replaced the policy's action, per episode since
         the last :meth:`reset` (not reset at midnight).
+    overrides
+        ``(B,)`` runs of consecutive replaced steps: how often the shield stepped in (a
+        rescue that holds a pump for 40 minutes is one override of 40 interventions).
     rescues, stops
         ``(B,)`` rescue latches started (low level) and stops for a full tank.
     """
@@ -493,6 +496,8 @@ class SafetyShield:
         self._latch_pump = np.zeros(batch, dtype=np.int64)
         self._latch_steps = np.zeros(batch, dtype=np.int64)
         self.interventions = np.zeros(batch, dtype=np.int64)
+        self.overrides = np.zeros(batch, dtype=np.int64)
+        self._overriding = np.zeros(batch, dtype=bool)
         self.rescues = np.zeros(batch, dtype=np.int64)
         self.stops = np.zeros(batch, dtype=np.int64)
 
@@ -626,7 +631,10 @@ class SafetyShield:
 
         bits = np.where(applied > 0, 1 << np.maximum(applied - 1, 0), 0)
         self._used |= bits
-        self.interventions += applied != proposed
+        replaced = applied != proposed
+        self.interventions += replaced
+        self.overrides += replaced & ~self._overriding  # a new run of replaced steps
+        self._overriding = replaced
         return applied
 
     def verdict(

@@ -78,6 +78,7 @@ from policies.decision_policy import DecisionAgent
 from policies.evaluation import rollout
 from policies.learners import ALGORITHMS, Learner, make_learner
 from policies.learners.imitation import (
+    BC,
     TOPR,
     TOPRConfig,
     day_advantages,
@@ -143,9 +144,12 @@ DECISION_ALGORITHMS: tuple[str, ...] = ("dqn", "ddqn", "rem", "bcq", "bc", SIMIL
 OBJECTIVE_DEFAULTS: dict[str, Any] = {
     "learning_rate": 1e-4,
     "batch_size": 128,
-    "target_tau": 0.005,
-    "n_step": 4,
-    "encoder": "lstm",
+    "target_tau": 0.0,
+    "target_update_interval": 4000,
+    "n_step": 8,
+    "encoder": "mlp",
+    "lr_schedule": "linear",
+    "bcq_threshold": 0.05,
 }
 #: The fields of :class:`TrainConfig` that override the learner's configuration.
 _LEARNER_FIELDS = ("learning_rate", "batch_size", "target_tau", "target_update_interval")
@@ -208,6 +212,10 @@ class TrainConfig:
     learning_rate, batch_size, target_tau, target_update_interval, encoder
         The learner's settings (None: the paper's Table 1 for Π1/Π2,
         :data:`OBJECTIVE_DEFAULTS` for the objective rewards).
+    lr_schedule
+        ``constant`` (the paper's) or ``linear``: the learning rate falls linearly to 5 %
+        of ``learning_rate`` over the run, so that the last policy is a settled one
+        (None: ``constant`` for Π1/Π2, :data:`OBJECTIVE_DEFAULTS` otherwise).
     """
 
     algo: str = "rem"
@@ -234,6 +242,7 @@ class TrainConfig:
     target_tau: float | None = None
     target_update_interval: int | None = None
     encoder: str | None = None
+    lr_schedule: str | None = None
 
     def __post_init__(self) -> None:
         for name, value, choices in (
@@ -298,6 +307,8 @@ class TrainConfig:
                 raise InputError(f"{_flag(name)} {value!r}: give a number >= 0")
         if self.encoder not in (None, "lstm", "mlp"):
             raise InputError(f"--encoder {self.encoder!r}: expected lstm or mlp")
+        if self.lr_schedule not in (None, "constant", "linear"):
+            raise InputError(f"--lr-schedule {self.lr_schedule!r}: expected constant or linear")
 
     def _check_options(self) -> None:
         rho = self.rho
@@ -589,6 +600,9 @@ def _learner_overrides(config: TrainConfig) -> dict[str, Any]:
             overrides["target_tau"] = 0.0  # hard copies asked for
         if config.algo == "bcq":
             overrides["loss"] = "huber"  # penalties of hundreds: a squared loss would blow up
+            # the paper's 0.3 masks NOP once a pump runs (the data stop a running pump at
+            # fewer than 1 in 10 decisions): the learner could never switch it off
+            overrides["threshold"] = OBJECTIVE_DEFAULTS["bcq_threshold"]
     return {k: v for k, v in overrides.items() if v is not None}
 
 
@@ -629,13 +643,17 @@ def value_check(
 ) -> dict[str, float | int]:
     """Q of the logged actions against their Monte Carlo return under the same reward.
 
-    Over the rows of ``source`` in ``split`` of (one-step) decision transitions:
-    the mean of :math:`Q(s_t, a_t)` and of :math:`G_t`, their relative gap
-    :math:`|\bar Q - \bar G| / |\bar G|` (a policy is compared only when it is below
-    10 %), the mean absolute error and the correlation.
+    Over the rows of ``source`` in ``split`` of one-step transitions (decision transitions:
+    the set ``source``; the paper's minute transitions are the recorded days already, and
+    their return is discounted by the learner's γ): the mean of :math:`Q(s_t, a_t)` and of
+    :math:`G_t`, their relative gap :math:`|\\bar Q - \\bar G| / |\\bar G|` (a policy is
+    compared only when it is below 10 %), the mean absolute error and the correlation.
     """
-    returns = monte_carlo_returns(transitions)
-    rows = np.flatnonzero(transitions.source_mask([source]) & transitions.split_mask(split))
+    returns = monte_carlo_returns(transitions, learner.config.gamma)
+    chosen = transitions.split_mask(split)
+    if transitions.source is not None:
+        chosen &= transitions.source_mask([source])
+    rows = np.flatnonzero(chosen)
     if not len(rows):
         raise InputError(f"value check: no {source} rows in split {split!r}")
     q = np.empty(len(rows))
@@ -672,7 +690,10 @@ def _setup(
         return _setup_fbc(config, transitions)
     if config.algo == "topr":
         return _setup_topr(config, transitions, out, resume, hooks)
-    learner = make_learner(config.algo, seed=config.seed, **_learner_overrides(config))
+    network = {"encoder": config.encoder} if config.encoder else None
+    learner = make_learner(
+        config.algo, seed=config.seed, network=network, **_learner_overrides(config)
+    )
     return _Setup(transitions, learner)
 
 
@@ -765,7 +786,12 @@ def train(
     window: dict[str, list[float]] = {}
     last_train: dict[str, float] = {}
     last_eval: dict[str, float | int] | None = None
+    schedule = config.setting("lr_schedule") or "constant"
     while step < config.steps:
+        if schedule == "linear":  # down to 5 % of the rate by the last update
+            rate = learner.config.learning_rate * max(0.05, 1.0 - step / config.steps)
+            for group in learner.optimizer.param_groups:
+                group["lr"] = rate
         batch = replay.sample(learner.config.batch_size)
         figures = learner.update(batch)
         replay.update(batch.indices, learner.last_td_errors, q_values=learner.last_q_values)
@@ -784,7 +810,7 @@ def train(
             save_checkpoint()
     if config.eval_days and (last_eval is None or last_eval["step"] != step):
         last_eval = evaluate()
-    if config.objective:
+    if not isinstance(learner, BC):  # imitation learners have no values to check
         check_figures = value_check(learner, transitions)
         notes["value_check"] = check_figures
         setup.meta["value_check"] = check_figures
@@ -796,7 +822,9 @@ def train(
         "steps": step,
         "seed": config.seed,
         "dataset_sha256": dataset.sha256,
-        "problem": transitions.problem_config.to_dict(),
+        # the minute observations the policy is called with (a decision learner builds its
+        # own from them: "decision" in setup.meta)
+        "problem": (ProblemConfig() if config.objective else transitions.problem_config).to_dict(),
         "rewards": transitions.reward_config.to_dict(),
         **setup.meta,
     }

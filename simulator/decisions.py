@@ -421,6 +421,32 @@ class DecisionTracker:
         """Episodes tracked."""
         return len(self._dates)
 
+    def resume(
+        self,
+        b: int,
+        step_of_day: int,
+        previous_action: int,
+        started: ArrayLike,
+        demand_so_far_m3: float,
+        quality_met: bool,
+    ) -> None:
+        """Put episode ``b`` where a day stands before its step ``step_of_day`` (a plant met
+        mid-day: a recommendation, a schedule from now): the action of the step before, the
+        pumps started today, the demand delivered since 00:00 (m³) and the quality flag.
+        The next :meth:`observe` of ``b`` must be that step."""
+        c = self.config
+        if not 0 < step_of_day < c.steps_per_day:
+            raise InputError(f"resume at step {step_of_day}: give a step of the day after 00:00")
+        flags = np.asarray(started, dtype=bool).reshape(-1)
+        if flags.shape != (c.n_actions - 1,):
+            raise InputError(f"resume: {flags.size} started flags for {c.n_actions - 1} pumps")
+        self._last_step[b] = step_of_day - 1
+        self._previous_before[b] = int(previous_action)
+        self._started[b] = flags
+        self._so_far[b] = float(demand_so_far_m3)
+        self._quality[b] = bool(quality_met)
+        self._fresh[b] = True
+
     def observe(
         self,
         level_m: ArrayLike,

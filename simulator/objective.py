@@ -9,7 +9,7 @@ its price (€/kWh; 1 for ``energy``), :math:`\\bar π` the tariff's mean price 
 .. math::
 
     r_t = -\\frac{E_t \\, π_t}{S \\, \\bar π}
-          - c_{band} \\, Δ \\, [h \\notin [h_{safe} + m,\\ h_{max} - m]]
+          - c_{band} \\, Δ \\, [h \\notin [h_{safe} + m_l,\\ h_{max} - m_h]]
           - c_{viol} \\, Δ \\, [\\text{below safety or overflow}]
 
 with Δ the step's minutes and the band judged on the step's lowest and highest level
@@ -81,8 +81,10 @@ class ObjectiveConfig:
         ``energy`` (−kWh) or ``cost`` (−€; needs ``tariff``).
     energy_scale_kwh
         S: the kWh of one reward unit (60).
-    band_margin_m
-        m: the band is [safety + m, max − m] (0.3 m: [3.3, 9.7] m for the reference).
+    low_margin_m, high_margin_m
+        The band is [safety + low, max − high] (0.3 m and 1.0 m: [3.3, 9.0] m for the
+        reference). The top margin is wider: a pump that fills the tank costs no more
+        energy than one that stops, so only the band tells the learner to stop in time.
     band_penalty
         :math:`c_{band}` per minute outside the band (1.0: 60 kWh a minute, more than any
         pump uses in an hour).
@@ -106,7 +108,8 @@ class ObjectiveConfig:
 
     kind: str = "energy"
     energy_scale_kwh: float = 60.0
-    band_margin_m: float = 0.3
+    low_margin_m: float = 0.3
+    high_margin_m: float = 1.0
     band_penalty: float = 1.0
     violation_penalty: float = 1.0
     quality_penalty: float = 20.0
@@ -129,7 +132,10 @@ class ObjectiveConfig:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise InputError(f"objective {name} is {value!r}: it must be positive")
-        for name in ("band_margin_m", "band_penalty", "violation_penalty", "quality_penalty"):
+        for name in (
+            "low_margin_m", "high_margin_m", "band_penalty", "violation_penalty",
+            "quality_penalty",
+        ):  # fmt: skip
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise InputError(f"objective {name} is {value!r}: it must be >= 0")
@@ -254,8 +260,8 @@ def objective_rewards(
         overflow=None if overflow is None else np.asarray(overflow, dtype=bool).reshape(-1),
     )
     low, high = flags.low_m.reshape(shape), flags.high_m.reshape(shape)
-    outside = (low < config.limits.safety_level_m + config.band_margin_m) | (
-        high > config.max_level_m - config.band_margin_m
+    outside = (low < config.limits.safety_level_m + config.low_margin_m) | (
+        high > config.max_level_m - config.high_margin_m
     )
     violation = (flags.below_safety | flags.overflow).reshape(shape)
     reward = -energy * prices / scale

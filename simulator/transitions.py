@@ -712,11 +712,12 @@ def n_step(transitions: Transitions, n: int) -> Transitions:
     )
 
 
-def monte_carlo_returns(transitions: Transitions) -> NDArray[np.float64]:
+def monte_carlo_returns(transitions: Transitions, gamma: float = 1.0) -> NDArray[np.float64]:
     """``(N,)`` each row's return to the end of its day,
-    :math:`G_t = r_t + γ_t G_{t+1}` (0 after ``done``), from the one-step rows."""
+    :math:`G_t = r_t + γ_t G_{t+1}` (0 after ``done``), from the one-step rows; γ_t is the
+    row's own discount (decision transitions) or ``gamma`` (the paper's minute ones)."""
     if transitions.discount is None:
-        discount = np.full(len(transitions), 1.0)
+        discount = np.full(len(transitions), float(gamma))
     else:
         discount = transitions.discount.astype(np.float64)
     _day_ends(transitions.done)

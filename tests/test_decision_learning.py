@@ -149,7 +149,8 @@ def test_the_sets_return_minus_the_corrected_energy(objective_set):
     replayed = evaluate(runs.action, dataset, EvalConfig(split="train"), days=[0, 1, 2])
     days = replayed.days
     clean = ~days["violating"] & days["quality_met"]
-    band = [bool((runs.level_m[i] > 3.3).all() and (runs.level_m[i] < 9.7).all()) for i in range(3)]
+    low, high = 3.0 + objective.low_margin_m, 10.0 - objective.high_margin_m
+    band = [bool((runs.level_m[i] > low).all() and (runs.level_m[i] < high).all()) for i in range(3)]
     keep = clean.to_numpy() & np.array(band)
     assert keep.any()
     np.testing.assert_allclose(
@@ -169,7 +170,7 @@ def test_training_on_the_objective_reward_end_to_end(objective_set, tmp_path):
     lines = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert [x["kind"] for x in lines][-2:] == ["eval", "value_check"]
     policy, info = load_policy(str(tmp_path / "run" / "policy.pt"))
-    assert isinstance(policy, DecisionAgent) and info.meta["n_step"] == 4
+    assert isinstance(policy, DecisionAgent) and info.meta["n_step"] == 8
     assert info.meta["decision"]["decision_minutes"] == 15
     simil = train(objective_set, tmp_path / "simil", TrainConfig(
         algo="simil-rem", reward="energy", steps=5, eval_days=0, rho=0.5, encoder="mlp",
@@ -197,3 +198,91 @@ def test_a_run_with_another_interval_is_refused_before_any_work(objective_set, t
     config = TrainConfig(algo="rem", reward="energy", steps=5, decision_minutes=30)
     with pytest.raises(InputError, match="decide every 15 min, not 30: rebuild them"):
         train(objective_set, tmp_path / "run", config)
+
+
+@pytest.fixture(scope="module")
+def decision_policy(objective_set, tmp_path_factory):
+    """A decision-problem REM policy trained for a few updates on the small set."""
+    out = tmp_path_factory.mktemp("decision") / "run"
+    config = TrainConfig(algo="rem", reward="energy", steps=20, eval_days=0, encoder="mlp",
+                         batch_size=16)  # fmt: skip
+    train(objective_set, out, config)
+    return out / "policy.pt"
+
+
+def test_a_decision_policy_recommends_and_plans(decision_policy):
+    from policies.planning import PlantNow, load_planning_policy, policy_schedule, recommend
+
+    planned = load_planning_policy(str(decision_policy))
+    assert planned.kind == "decision"
+    state = PlantNow("2019-04-10T10:07", 6.0, 950.0, "NP2")
+    result = recommend(str(decision_policy), state, apply_shield=False)
+    assert result.kind == "decision" and result.score_kind == "q_value"
+    assert set(result.scores) == {"NOP", "NP1", "NP2", "NP3", "NP4"}
+    # the proposal is the best-scored action the start mask allows (NP2 runs: all allowed)
+    assert result.policy_action == max(result.scores, key=lambda a: result.scores[a])
+    plan = policy_schedule(
+        str(decision_policy), "2019-04-10T10:07", 6.0, horizon_hours=6.0, running_pump="NP2"
+    )
+    actions = plan.trace.action
+    switches = np.flatnonzero(np.diff(actions) != 0) + 1
+    minutes = (plan.times[switches] - plan.times[switches].normalize()).total_seconds() / 60
+    assert (np.asarray(minutes) % 15 == 0).all()  # after the first decision, on the grid
+
+
+def test_the_shield_counts_overrides_as_runs_of_replaced_steps(generated):
+    from policies.pump_model import pump_model
+    from policies.shield import SafetyShield
+
+    def never(obs: np.ndarray) -> np.ndarray:
+        return np.zeros(len(obs), dtype=np.int64)
+
+    shield = SafetyShield(never, pump_model())
+    evaluation = evaluate(shield, generated, EvalConfig(split="train"), days=[0, 1])
+    on = evaluation.actions != 0  # every pump minute is a replaced NOP
+    runs = (on[:, 1:] & ~on[:, :-1]).sum(axis=1) + on[:, 0]
+    assert shield.interventions.tolist() == on.sum(axis=1).tolist()
+    assert shield.overrides.tolist() == runs.tolist() and runs.min() >= 1
+
+
+def test_data_transitions_refuses_bad_options_before_any_work(objective_set, capsys):
+    from app.cli import main
+
+    assert main(["data", "transitions", str(objective_set), "--reward", "pi1",
+                 "--copies", "3"]) == 2  # fmt: skip
+    assert "--copies is for the objective rewards" in capsys.readouterr().err
+    assert main(["data", "transitions", str(objective_set), "--reward", "energy",
+                 "--sets", "operators,logs"]) == 2  # fmt: skip
+    assert "--sets 'operators,logs'" in capsys.readouterr().err
+    assert main(["data", "transitions", str(objective_set), "--reward", "energy",
+                 "--decision-minutes", "7"]) == 2  # fmt: skip
+    assert "--decision-minutes 7" in capsys.readouterr().err
+
+
+def test_the_objective_table_aggregates_seeds_and_the_shield():
+    from app.experiments import objective_table
+
+    def totals(energy: float, violating: int, starts: float) -> dict:
+        return {
+            "energy_vs_recorded_pct": energy, "corrected_energy_kwh": 1.0,
+            "violating_days": violating, "minutes_below_safety": 10.0 * violating,
+            "minutes_overflow": 0.0, "quality_missed_days": 0, "pump_starts_per_day": starts,
+        }  # fmt: skip
+
+    runs = [
+        {"algo": "rem", "evaluation": totals(-4.0, 0, 2.0), "value_check": {"relative_gap": 0.05},
+         "shielded": {"evaluation": totals(-3.9, 0, 2.0), "interventions_per_day": 1.0,
+                      "overrides_per_day": 0.1}},
+        {"algo": "rem", "evaluation": totals(-5.0, 2, 3.0), "value_check": {"relative_gap": 0.07},
+         "shielded": {"evaluation": totals(-4.5, 0, 3.0), "interventions_per_day": 3.0,
+                      "overrides_per_day": 0.3}},
+    ]  # fmt: skip
+    table = objective_table(runs, {"recorded": totals(0.0, 0, 3.6)})
+    rem, shielded, recorded = table
+    assert rem["policy"] == "rem" and rem["energy_vs_recorded_pct"]["mean"] == pytest.approx(-4.5)
+    assert rem["seed_spread_pp"] == pytest.approx(1.0) and rem["violating_days_total"] == 2
+    assert rem["violating_days_max"] == 2 and rem["minutes_below_safety"] == 20.0
+    assert rem["value_gap"]["mean"] == pytest.approx(0.06)
+    assert shielded["policy"] == "shield:rem" and shielded["violating_days_total"] == 0
+    assert shielded["overrides_per_day"]["mean"] == pytest.approx(0.2)
+    assert recorded["policy"] == "recorded" and recorded["interventions_per_day"] is None
