@@ -150,7 +150,9 @@ def test_the_sets_return_minus_the_corrected_energy(objective_set):
     days = replayed.days
     clean = ~days["violating"] & days["quality_met"]
     low, high = 3.0 + objective.low_margin_m, 10.0 - objective.high_margin_m
-    band = [bool((runs.level_m[i] > low).all() and (runs.level_m[i] < high).all()) for i in range(3)]
+    band = [
+        bool((runs.level_m[i] > low).all() and (runs.level_m[i] < high).all()) for i in range(3)
+    ]
     keep = clean.to_numpy() & np.array(band)
     assert keep.any()
     np.testing.assert_allclose(
