@@ -16,7 +16,7 @@ from app.models import JOB_STATES, ApiKey, DataSet, Policy, TrainingRun
 from app.security import ROLES
 from policies.replay import REPLAYS
 from policies.training import TRAIN_ALGORITHMS, TrainConfig
-from simulator.rewards import REWARD_KINDS
+from simulator.transitions import ALL_REWARD_KINDS
 
 __all__ = [
     "MAX_KEY_NAME",
@@ -153,7 +153,10 @@ class PolicyOut(BaseModel):
     id: str
     name: str
     algo: str = Field(description="learner: dqn, ddqn, rem, bcq …")
-    reward: str = Field(description="reward it was trained on: pi1 (efficiency), pi2 (cost)")
+    reward: str = Field(
+        description="reward it was trained on: pi1 (efficiency), pi2 (electricity), energy or "
+        "cost (the objective decision problem)"
+    )
     replay: str | None = Field(description="replay strategy: uniform, per")
     steps: int = Field(description="gradient updates")
     seed: int
@@ -220,8 +223,10 @@ class TrainingRunCreate(BaseModel):
     )
     reward: str = Field(
         default=TrainConfig.reward,
-        description="pi1 (efficiency) or pi2 (electricity cost)",
-        json_schema_extra={"enum": list(REWARD_KINDS)},
+        description="pi1 (efficiency) or pi2 (electricity), the paper's; energy or cost, the "
+        "objective decision problem (its decision sets are built first if the data set has "
+        "none)",
+        json_schema_extra={"enum": list(ALL_REWARD_KINDS)},
     )
     replay: str = Field(
         default=TrainConfig.replay,
@@ -263,7 +268,7 @@ class TrainingRunCreate(BaseModel):
     @field_validator("reward")
     @classmethod
     def _reward(cls, value: str) -> str:
-        return _choice("reward", value, REWARD_KINDS)
+        return _choice("reward", value, ALL_REWARD_KINDS)
 
     @field_validator("replay")
     @classmethod

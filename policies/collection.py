@@ -41,7 +41,7 @@ from policies.operator_policy import OperatorPolicy
 from policies.pump_model import PumpModel, pump_model
 from policies.simil import Demonstrations, DensityBonus, SimilConfig, SimilPolicy, phi_columns
 from simulator.dataset import SPLITS, Dataset
-from simulator.decisions import DecisionConfig, DecisionTracker
+from simulator.decisions import DecisionConfig, DecisionTracker, MinuteView
 from simulator.env import DayEpisodes, EnvConfig, PumpSchedulingVectorEnv
 from simulator.errors import InputError
 from simulator.files import write_atomically
@@ -60,7 +60,6 @@ __all__ = [
     "SETS",
     "CollectionConfig",
     "DecisionBehaviour",
-    "MinuteView",
     "build_decision_sets",
     "decision_sets_eta",
     "eta_path",
@@ -96,35 +95,6 @@ def objective_config(
         max_level_m=model.max_level_m,
         **overrides,
     )
-
-
-class MinuteView:
-    """What the minute observation of the environment says, decoded (level m, demand m³/h,
-    previous action, step of the day) in the layout of ``problem``."""
-
-    def __init__(self, problem: ProblemConfig | None = None) -> None:
-        self.problem = problem or ProblemConfig()
-        names, bounds = self.problem.feature_names, self.problem.feature_bounds
-        self._columns = {
-            name: (names.index(name), bounds[names.index(name)])
-            for name in ("tank_level", "demand", "previous_action", "time_of_day")
-        }
-
-    def decode(self, obs: NDArray[np.float32], name: str) -> NDArray[np.float64]:
-        """The raw value of feature ``name`` of the latest observation of each stack."""
-        column, (low, high) = self._columns[name]
-        result: NDArray[np.float64] = low + obs[:, -1, column].astype(np.float64) * (high - low)
-        return result
-
-    def feed(self, tracker: DecisionTracker, obs: NDArray[np.float32]) -> None:
-        """Pass the minute observations ``obs`` (B, stack, features) to ``tracker``."""
-        minute = np.rint(self.decode(obs, "time_of_day")).astype(np.int64)
-        tracker.observe(
-            self.decode(obs, "tank_level"),
-            np.maximum(self.decode(obs, "demand"), 0.0),
-            np.rint(self.decode(obs, "previous_action")).astype(np.int64),
-            minute * 60 // self.problem.step_seconds,
-        )
 
 
 class DecisionBehaviour:
@@ -241,9 +211,7 @@ def play_days(
                 progress(t + 1, steps)
     finally:
         env.close()
-    frame_level = dataset.frame["tank_level_m"].to_numpy(dtype=np.float64)
-    starts = episodes.starts[chosen]
-    recorded_end = frame_level[np.minimum(starts + steps, len(frame_level) - 1)]
+    recorded_end = np.array([episodes.recorded_end_level(d) for d in chosen])
     previous = np.array(
         [int(h[-1]) if len(h) else 0 for h in (episodes.history(d)[0] for d in chosen)],
         dtype=np.int64,

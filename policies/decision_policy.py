@@ -19,9 +19,8 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from policies.collection import MinuteView
 from policies.learners import Learner
-from simulator.decisions import DecisionConfig, DecisionTracker
+from simulator.decisions import DecisionConfig, DecisionTracker, MinuteView
 from simulator.errors import InputError
 from simulator.problem import ProblemConfig
 

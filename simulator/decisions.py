@@ -57,13 +57,14 @@ from simulator.constraints import OperatingLimits
 from simulator.demand import DemandConfig, expected_demand_m3h
 from simulator.errors import InputError, known_fields
 from simulator.network import NOP, NetworkConfig, PlantLayout, TankConfig
-from simulator.problem import _normalise
+from simulator.problem import ProblemConfig, _normalise
 
 __all__ = [
     "OBSERVATION_VERSION",
     "DayDecisions",
     "DecisionConfig",
     "DecisionTracker",
+    "MinuteView",
     "allowed_actions",
     "day_decisions",
 ]
@@ -537,3 +538,32 @@ class DecisionTracker:
     def row(self) -> NDArray[np.float32]:
         """``(B, F)`` the current minute's observation (whether a decision minute or not)."""
         return self._row.copy()
+
+
+class MinuteView:
+    """What the minute observation of the environment says, decoded (level m, demand m³/h,
+    previous action, step of the day) in the layout of ``problem``."""
+
+    def __init__(self, problem: ProblemConfig | None = None) -> None:
+        self.problem = problem or ProblemConfig()
+        names, bounds = self.problem.feature_names, self.problem.feature_bounds
+        self._columns = {
+            name: (names.index(name), bounds[names.index(name)])
+            for name in ("tank_level", "demand", "previous_action", "time_of_day")
+        }
+
+    def decode(self, obs: NDArray[np.float32], name: str) -> NDArray[np.float64]:
+        """The raw value of feature ``name`` of the latest observation of each stack."""
+        column, (low, high) = self._columns[name]
+        result: NDArray[np.float64] = low + obs[:, -1, column].astype(np.float64) * (high - low)
+        return result
+
+    def feed(self, tracker: DecisionTracker, obs: NDArray[np.float32]) -> None:
+        """Pass the minute observations ``obs`` (B, stack, features) to ``tracker``."""
+        minute = np.rint(self.decode(obs, "time_of_day")).astype(np.int64)
+        tracker.observe(
+            self.decode(obs, "tank_level"),
+            np.maximum(self.decode(obs, "demand"), 0.0),
+            np.rint(self.decode(obs, "previous_action")).astype(np.int64),
+            minute * 60 // self.problem.step_seconds,
+        )

@@ -143,6 +143,12 @@ class DayEpisodes:
         """The recorded tank level (m) at the day's 00:00."""
         return float(self._level[self.starts[i]])
 
+    def recorded_end_level(self, i: int) -> float:
+        """The recorded tank level (m) at the next 00:00 (the data's last level if the day
+        is the data's last): the stored-water reference of the day."""
+        k = int(self.starts[i]) + self.config.episode_steps
+        return float(self._level[min(k, len(self._level) - 1)])
+
     def recorded_actions(self, i: int) -> NDArray[np.int64]:
         """The actions the operators took that day."""
         k = self.starts[i]
@@ -379,6 +385,16 @@ class PumpSchedulingEnv(gym.Env[NDArray[np.float32], np.int64]):
     def recorded_actions(self) -> NDArray[np.int64]:
         """The operators' actions of the current episode's day."""
         return self.episodes.recorded_actions(self._episode.day)
+
+    @property
+    def day(self) -> int:
+        """The episode index (in :attr:`episodes`) of the current day."""
+        return self._episode.day
+
+    @property
+    def previous_action(self) -> int:
+        """The action of the step before the current one (the history's before 00:00)."""
+        return self._episode.previous
 
     def close(self) -> None:
         self._episode.engine.close()

@@ -53,6 +53,7 @@ __all__ = [
     "OBJECTIVE_KINDS",
     "ObjectiveConfig",
     "ObjectiveKind",
+    "day_end_reward",
     "is_objective",
     "objective_rewards",
 ]
@@ -202,6 +203,7 @@ def objective_rewards(
     prices_eur_kwh: ArrayLike | None = None,
     overflow: ArrayLike | None = None,
     step_seconds: int = 60,
+    day_end: bool = True,
 ) -> NDArray[np.float64]:
     """``(D, T)`` the reward of every minute step of D whole days (module doc).
 
@@ -223,6 +225,9 @@ def objective_rewards(
         the overflow margin of the maximum is one.
     step_seconds
         Δt (s).
+    day_end
+        The steps end the day: the last column gets :func:`day_end_reward` (False: steps
+        of a day still running, e.g. an environment's decision interval).
     """
     energy = np.asarray(energy_kwh, dtype=np.float64)
     level = np.asarray(level_m, dtype=np.float64)
@@ -268,10 +273,31 @@ def objective_rewards(
     reward -= config.band_penalty * minutes * outside
     reward -= config.violation_penalty * minutes * violation
 
-    quality = flags.quality.reshape(shape).any(axis=1)
-    reward[:, -1] -= config.quality_penalty * ~quality
-    if config.terminal_value:
-        stored_m3 = (recorded_end - end[:, -1]) * config.tank_area_m2
-        refill = config.refill_kwh_per_m3(end[:, -1])
-        reward[:, -1] -= stored_m3 * refill * prices.min(axis=1) / scale
+    if day_end:
+        quality = flags.quality.reshape(shape).any(axis=1)
+        reward[:, -1] += day_end_reward(
+            quality, end[:, -1], recorded_end, prices.min(axis=1), config
+        )
     return reward
+
+
+def day_end_reward(
+    quality_met: ArrayLike,
+    end_level_m: ArrayLike,
+    recorded_end_level_m: ArrayLike,
+    cheapest_price_eur_kwh: ArrayLike,
+    config: ObjectiveConfig,
+) -> NDArray[np.float64]:
+    """``(D,)`` what midnight adds to a day's last step: :math:`-c_{qual}` if the quality
+    level was never reached, and the stored water's value
+    :math:`-(h^{rec}_{end} - h_{end}) A e^*(h_{end}) π_{min} / (S \\bar π)`."""
+    quality = np.asarray(quality_met, dtype=bool).reshape(-1)
+    end = np.asarray(end_level_m, dtype=np.float64).reshape(-1)
+    reward = -config.quality_penalty * ~quality
+    if config.terminal_value:
+        stored_m3 = (np.asarray(recorded_end_level_m, dtype=np.float64) - end) * config.tank_area_m2
+        cheapest = np.asarray(cheapest_price_eur_kwh, dtype=np.float64)
+        scale = config.energy_scale_kwh * config.price_scale
+        reward = reward - stored_m3 * config.refill_kwh_per_m3(end) * cheapest / scale
+    result: NDArray[np.float64] = reward
+    return result

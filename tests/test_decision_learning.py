@@ -288,3 +288,58 @@ def test_the_objective_table_aggregates_seeds_and_the_shield():
     assert shielded["policy"] == "shield:rem" and shielded["violating_days_total"] == 0
     assert shielded["overrides_per_day"]["mean"] == pytest.approx(0.2)
     assert recorded["policy"] == "recorded" and recorded["interventions_per_day"] is None
+
+
+def test_the_decision_environment_gives_the_transitions_of_the_same_actions(objective_set):
+    import gymnasium as gym
+
+    import simulator  # noqa: F401 - registers the environments
+
+    dataset = read_dataset(objective_set)
+    objective, config = objective_config(), DecisionConfig()
+    env = gym.make(
+        "pumpsched/PumpSchedulingDecisions-v0", dataset=dataset, objective=objective,
+        config=EnvConfig(split="train"),
+    )  # fmt: skip
+    obs, info = env.reset(options={"day": 3})
+    rng = np.random.default_rng(11)
+    chosen, observations, rewards = [], [obs], []
+    done = False
+    while not done:
+        action = int(rng.choice(np.flatnonzero(info["action_mask"])))
+        obs, reward, done, _, info = env.step(action)
+        chosen.append(action)
+        rewards.append(reward)
+        observations.append(obs)
+    assert len(chosen) == 96
+
+    schedule = np.repeat(np.array(chosen), 15)
+
+    def replay(obs: np.ndarray) -> np.ndarray:  # the same actions, minute by minute
+        t = round(float(obs[0, -1, 8]) * 1439)
+        return np.array([schedule[t]], dtype=np.int64)
+
+    runs, _ = play_days(replay, dataset, [3], EnvConfig(split="train"))
+    t = decision_transitions([("replayed", runs)], config, objective)
+    np.testing.assert_allclose(rewards, t.reward, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.stack(observations[:96]), t.obs(np.arange(96)), atol=1e-6)
+    with pytest.raises(InputError, match="call reset"):
+        env.step(0)
+
+
+def test_the_decision_environment_refuses_a_second_start(objective_set):
+    from simulator.decision_env import PumpSchedulingDecisionEnv
+
+    env = PumpSchedulingDecisionEnv(read_dataset(objective_set), objective_config(),
+                                    EnvConfig(split="train"))  # fmt: skip
+    env.reset(options={"day": 0})
+    env.step(2)
+    _, _, _, _, info = env.step(0)
+    if info["action_mask"][2]:  # NP2 ran over midnight: the next NP2 is its first start
+        env.step(2)
+        _, _, _, _, info = env.step(0)
+    assert not info["action_mask"][2] and info["action_mask"][0]
+    with pytest.raises(InputError, match="NP2: the pump started earlier today"):
+        env.step(2)
+    with pytest.raises(InputError, match="needs the objective reward"):
+        PumpSchedulingDecisionEnv(read_dataset(objective_set))
