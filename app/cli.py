@@ -230,7 +230,7 @@ def _objective_transitions(args: argparse.Namespace, dataset: Dataset, layout: P
     decision = DecisionConfig(decision_minutes=args.decision_minutes).for_layout(layout)
     collection = CollectionConfig(
         sets=tuple(s.strip() for s in args.sets.split(",") if s.strip()),
-        copies=args.copies, epsilon=args.epsilon, seed=args.seed,
+        copies=args.copies, epsilon=args.epsilon, seed=args.seed, policy=args.policy,
     )  # fmt: skip
     objective = objective_config(args.reward, _tariff(args.tariff))
     t0 = time.perf_counter()
@@ -276,7 +276,9 @@ def _data_transitions(args: argparse.Namespace) -> None:
     if args.reward in OBJECTIVE_KINDS:
         _objective_transitions(args, dataset, layout)
         return
-    for name, default in (("decision_minutes", 15), ("copies", 8), ("epsilon", 0.2)):
+    for name, default in (
+        ("decision_minutes", 15), ("copies", 8), ("epsilon", 0.2), ("policy", None),
+    ):  # fmt: skip
         if getattr(args, name) != default:
             raise InputError(
                 f"--{name.replace('_', '-')} is for the objective rewards (energy, cost); the "
@@ -729,7 +731,12 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     trans.add_argument(
         "--sets", default="operators,perturbed,simil", metavar="LIST",
-        help="objective rewards: which sets (default operators,perturbed,simil)",
+        help="objective rewards: which sets (default operators,perturbed,simil; learned with "
+        "--policy)",
+    )  # fmt: skip
+    trans.add_argument(
+        "--policy", metavar="FILE",
+        help="objective rewards: the decision policy the 'learned' set plays (policy.pt)",
     )  # fmt: skip
     trans.add_argument(
         "--copies", type=int, default=8, metavar="K",

@@ -14,7 +14,11 @@ split, for the value check on evaluation days):
     3.5 m, an early stop or a pump kept on is then in the data;
 ``simil``
     the SIMIL k-NN imitation of the demonstrations (:class:`~policies.simil.SimilPolicy`)
-    played on every training day at the decision interval (SIMIL's collection).
+    played on every training day at the decision interval (SIMIL's collection);
+``learned``
+    a learned decision policy (``policy``, an artifact) played on every training day,
+    ``copies`` times, ε-perturbed like the operators: data where that policy goes, for
+    the next one to learn from.
 
 Every row also carries η(s′), the SIMIL density bonus of the operators' demonstrations at
 the decision state reached (:class:`~policies.simil.DensityBonus`), so that
@@ -36,6 +40,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
+from policies.decision_policy import DecisionAgent
 from policies.evaluation import Policy
 from policies.operator_policy import OperatorPolicy
 from policies.pump_model import PumpModel, pump_model
@@ -44,7 +49,7 @@ from simulator.dataset import SPLITS, Dataset
 from simulator.decisions import DecisionConfig, DecisionTracker, MinuteView
 from simulator.env import DayEpisodes, EnvConfig, PumpSchedulingVectorEnv
 from simulator.errors import InputError
-from simulator.files import write_atomically
+from simulator.files import file_sha256, write_atomically
 from simulator.objective import ObjectiveConfig
 from simulator.problem import ProblemConfig, normalise
 from simulator.tariff import Tariff
@@ -57,6 +62,7 @@ from simulator.transitions import (
 )
 
 __all__ = [
+    "DEFAULT_SETS",
     "SETS",
     "CollectionConfig",
     "DecisionBehaviour",
@@ -70,7 +76,9 @@ __all__ = [
 ]
 
 #: The sets :func:`build_decision_sets` can make, in order.
-SETS: tuple[str, ...] = ("operators", "perturbed", "simil")
+SETS: tuple[str, ...] = ("operators", "perturbed", "simil", "learned")
+#: The sets made unless told otherwise (``learned`` needs a policy to play).
+DEFAULT_SETS: tuple[str, ...] = ("operators", "perturbed", "simil")
 
 _log = logging.getLogger(__name__)
 Progress = Callable[[int, int], object]
@@ -239,7 +247,7 @@ class CollectionConfig:
     Parameters
     ----------
     sets
-        Which of :data:`SETS` (all three by default).
+        Which of :data:`SETS` (default :data:`DEFAULT_SETS`).
     copies
         Perturbed plays of every training day (8), each with its own seed.
     epsilon
@@ -252,18 +260,28 @@ class CollectionConfig:
         Neighbours of the SIMIL k-NN policy (5).
     subsample_minutes
         SIMIL demonstrations every this many minutes (10).
+    policy
+        The decision policy artifact the ``learned`` set plays.
     """
 
-    sets: tuple[str, ...] = SETS
+    sets: tuple[str, ...] = DEFAULT_SETS
     copies: int = 8
     epsilon: float = 0.2
     max_hold: int = 4
     seed: int = 0
     k: int = 5
     subsample_minutes: int = 10
+    policy: str | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "sets", tuple(self.sets))
+        if ("learned" in self.sets) != (self.policy is not None):
+            raise InputError(
+                "--sets learned plays a learned policy: give it with --policy FILE (and "
+                "--policy only with the learned set)"
+            )
+        if self.policy is not None and not Path(self.policy).is_file():
+            raise InputError(f"--policy {self.policy}: no such file")
         unknown = [s for s in self.sets if s not in SETS]
         if unknown or not self.sets or len(set(self.sets)) != len(self.sets):
             raise InputError(
@@ -301,21 +319,34 @@ def eta_path(directory: str | Path, kind: str) -> Path:
     return Path(directory) / f"eta-{kind}.npy"
 
 
-#: The days played for the sets, kept beside the data set: a change of the reward's
-#: constants rebuilds the transitions from them without simulating again.
-PLAYS_FILE = "decision-plays.npz"
+#: The days played for a set, kept beside the data set (``decision-plays-<set>.npz``): a
+#: change of the reward's constants rebuilds the transitions from them without simulating
+#: again, and a new set plays only itself.
+PLAYS_FILE = "decision-plays-{}.npz"
 _RUN_ARRAYS = (
     "level_m", "level_end_m", "demand_m3h", "energy_kwh", "action", "previous_action",
     "recorded_end_level_m", "split",
 )  # fmt: skip
+#: The collection settings each set's play depends on.
+_SET_FIELDS = {
+    "perturbed": ("copies", "epsilon", "max_hold", "seed"),
+    "simil": ("k", "subsample_minutes"),
+    "learned": ("copies", "epsilon", "max_hold", "seed"),
+}
 
 
-def _plays_key(dataset: Dataset, decision: DecisionConfig, config: CollectionConfig) -> str:
+def _plays_key(
+    dataset: Dataset, decision: DecisionConfig, config: CollectionConfig, name: str
+) -> str:
     key = {
+        "set": name,
         "dataset_sha256": dataset.sha256,
         "decision_minutes": decision.decision_minutes,
         "step_seconds": decision.step_seconds,
-        "collection": asdict(config),
+        "collection": {f: getattr(config, f) for f in _SET_FIELDS[name]},
+        "policy_sha256": file_sha256(Path(config.policy))
+        if name == "learned" and config.policy is not None
+        else None,
     }
     return json.dumps(key, sort_keys=True)
 
@@ -338,7 +369,7 @@ def _float32(runs: DayRuns) -> DayRuns:
 
 
 def save_plays(path: Path, key: str, runs: Sequence[tuple[str, DayRuns]]) -> None:
-    """Write the played sets (float32 levels, demand and energy, int8 actions) atomically."""
+    """Write played sets (float32 levels, demand and energy, int8 actions) atomically."""
     arrays: dict[str, NDArray[Any]] = {"key": np.array(key)}
     for name, days in runs:
         arrays[f"{name}/dates"] = days.dates.asi8
@@ -401,10 +432,10 @@ def build_decision_sets(
 ) -> tuple[Transitions, NDArray[np.float32]]:
     """The decision transitions of the sets of ``config`` and η(s′) of every row.
 
-    The played days are kept in the data set's folder (:data:`PLAYS_FILE`) and reused
-    while the data set, the interval and the collection settings are the same: a new
-    reward needs no new simulation. ``progress(phase, done, total)`` reports each play
-    (unit: simulated minutes).
+    The played days of each set are kept in the data set's folder (:data:`PLAYS_FILE`) and
+    reused while the data set, the interval and the set's settings are the same: a new
+    reward needs no new simulation, a new set plays only itself. ``progress(phase, done,
+    total)`` reports each play (unit: simulated minutes).
     """
     config = config or CollectionConfig()
     problem = ProblemConfig()
@@ -419,55 +450,65 @@ def build_decision_sets(
             return None
         return lambda done, total: progress(phase, done, total)
 
-    key = _plays_key(dataset, decision, config)
-    plays = None if dataset.path is None else Path(dataset.path) / PLAYS_FILE
-    cached = None if plays is None else load_plays(plays, key)
-    if cached is None:
-        runs = [
-            (name, _float32(days))
-            for name, days in _play_sets(dataset, decision, config, simil, report)
-        ]
-    else:
-        runs = cached
-    if cached is None and plays is not None:
-        save_plays(plays, key, runs)
+    runs: list[tuple[str, DayRuns]] = []
+    for name in config.sets:
+        if name == "operators":  # the recorded days: read, not played
+            days = dataset_day_runs(dataset.frame, decision.actions, decision.step_seconds)
+            runs.append((name, days))
+            continue
+        key = _plays_key(dataset, decision, config, name)
+        path = None if dataset.path is None else Path(dataset.path) / PLAYS_FILE.format(name)
+        cached = None if path is None else load_plays(path, key)
+        if cached is None:
+            days = _float32(_play_set(name, dataset, decision, config, simil, report))
+            if path is not None:
+                save_plays(path, key, [(name, days)])
+        else:
+            days = cached[0][1]
+        runs.append((name, days))
     etas = [_eta_of(simil.density, problem, days, decision) for _, days in runs]
     transitions = decision_transitions(runs, decision, objective, dataset_sha256=dataset.sha256)
     return transitions, np.concatenate(etas)
 
 
-def _play_sets(
+def _play_set(
+    name: str,
     dataset: Dataset,
     decision: DecisionConfig,
     config: CollectionConfig,
     simil: SimilPolicy,
     report: Callable[[str], Progress | None],
-) -> list[tuple[str, DayRuns]]:
+) -> DayRuns:
+    """Play the set ``name`` (``perturbed``, ``simil``, ``learned``) on every training day."""
     problem = simil.problem
     env_config = EnvConfig(reward="pi1", split="train", problem=problem)
     train_days = list(range(len(DayEpisodes(dataset.frame, "train", problem))))
-    runs: list[tuple[str, DayRuns]] = []
-    if "operators" in config.sets:
-        recorded = dataset_day_runs(dataset.frame, decision.actions, decision.step_seconds)
-        runs.append(("operators", recorded))
-    if "perturbed" in config.sets:
-        plays = []
-        for copy in range(config.copies):
-            behaviour = DecisionBehaviour(
-                OperatorPolicy(seed=config.seed * 1000 + copy, problem=problem),
-                decision, problem, epsilon=config.epsilon, max_hold=config.max_hold,
-                seed=config.seed * 1000 + copy,
-            )  # fmt: skip
-            played, _ = play_days(
-                behaviour, dataset, train_days, env_config, report(f"perturbed {copy + 1}")
-            )
-            plays.append(played)
-        runs.append(("perturbed", _concat(plays)))
-    if "simil" in config.sets:
+    if name == "simil":
         behaviour = DecisionBehaviour(simil.act, decision, problem)
         played, _ = play_days(behaviour, dataset, train_days, env_config, report("simil"))
-        runs.append(("simil", played))
-    return runs
+        return played
+    agent: DecisionAgent | None = None
+    if name == "learned":
+        assert config.policy is not None
+        from policies.catalog import load_policy  # the catalog knows every artifact kind
+
+        loaded, _ = load_policy(config.policy)
+        if not isinstance(loaded, DecisionAgent):
+            raise InputError(f"--policy {config.policy}: not a policy of the decision problem")
+        agent = loaded
+    plays = []
+    for copy in range(config.copies):
+        seed = config.seed * 1000 + copy + (500 if agent is not None else 0)
+        inner: Policy = agent.fresh() if agent is not None else OperatorPolicy(seed=seed)
+        behaviour = DecisionBehaviour(
+            inner, decision, problem, epsilon=config.epsilon, max_hold=config.max_hold,
+            seed=seed,
+        )  # fmt: skip
+        played, _ = play_days(
+            behaviour, dataset, train_days, env_config, report(f"{name} {copy + 1}")
+        )
+        plays.append(played)
+    return _concat(plays)
 
 
 def _concat(parts: Sequence[DayRuns]) -> DayRuns:
