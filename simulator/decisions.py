@@ -56,8 +56,13 @@ from numpy.typing import ArrayLike, NDArray
 from simulator.constraints import OperatingLimits
 from simulator.demand import DemandConfig, expected_demand_m3h
 from simulator.errors import InputError, known_fields
-from simulator.network import NOP, NetworkConfig, PlantLayout, TankConfig
-from simulator.problem import ProblemConfig, _normalise
+from simulator.network import NOP, PlantLayout
+from simulator.problem import (
+    ProblemConfig,
+    _normalise,
+    _reference_actions,
+    _reference_level_bounds,
+)
 
 __all__ = [
     "OBSERVATION_VERSION",
@@ -73,15 +78,6 @@ __all__ = [
 OBSERVATION_VERSION = 2
 
 _MINUTES_PER_DAY = 1440
-
-
-def _reference_actions() -> tuple[str, ...]:
-    return (NOP, *(pump.name for pump in NetworkConfig().pumps))
-
-
-def _reference_level_bounds() -> tuple[float, float]:
-    tank = TankConfig()
-    return (tank.min_level_m, tank.max_level_m)
 
 
 @dataclass(frozen=True)
