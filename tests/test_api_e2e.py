@@ -161,7 +161,11 @@ def test_a_killed_worker_is_replaced_and_its_run_resumes_from_the_checkpoint(tmp
     out = data_dir / "runs" / done["id"]  # the checkpoints are intact
     assert torch.load(out / "checkpoint.pt", weights_only=True)["step"] == 300
     records = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
-    assert [r["step"] for r in records] == [50, 100, 150, 200, 250, 300]
-    assert all(r["kind"] == "train" and math.isfinite(r["loss"]) for r in records)
+    train = [r for r in records if r["kind"] == "train"]
+    assert [r["step"] for r in train] == [50, 100, 150, 200, 250, 300]
+    assert all(math.isfinite(r["loss"]) for r in train)
+    # the run's last line: Q of the logged actions against their Monte Carlo return
+    assert records[-1]["kind"] == "value_check" and records[-1]["step"] == 300
+    assert math.isfinite(records[-1]["relative_gap"])
     assert file_sha256(out / "policy.pt") == policy["artifact"]["sha256"]
     assert Learner.load(out / "policy.pt").n_updates == 300

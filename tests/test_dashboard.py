@@ -211,9 +211,9 @@ def test_the_page_shows_the_level_the_recommendation_and_the_plan(page, service,
     assert page.locator("#gantt rect[class^=block-NP]").count() >= 3
     rows = page.locator("#plan-table tbody tr[data-plan]")
     expect(rows).to_have_count(3)
-    expect(rows.nth(0)).to_contain_text("shield:simil-rem-pi1-s0")
+    expect(rows.nth(0)).to_contain_text("Plan: rem-energy-s1")
     description = page.locator("#chart-desc")
-    expect(description).to_contain_text("Plan (shield:simil-rem-pi1-s0): from 5.00 m")
+    expect(description).to_contain_text("Plan (rem-energy-s1): from 5.00 m")
     expect(page.locator("#plan-status")).to_contain_text("Planned in")
     assert page.evaluate("document.documentElement.scrollWidth") <= VIEWPORT["width"]
 

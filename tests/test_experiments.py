@@ -218,11 +218,12 @@ def test_a_killed_sweep_continues_without_retraining(study, small_set, tmp_path)
         assert (out / "runs" / name / "policy.pt").stat().st_mtime_ns == mtime
         lines = (out / "runs" / name / "metrics.jsonl").read_text()
         assert lines == (study / "runs" / name / "metrics.jsonl").read_text()
-    steps = [
-        json.loads(line)["step"]
+    records = [
+        json.loads(line)
         for line in (out / "runs" / "nstep-s0" / "metrics.jsonl").read_text().splitlines()
     ]
-    assert steps == [5, 10, 15, 20]
+    assert [r["step"] for r in records if r["kind"] == "train"] == [5, 10, 15, 20]
+    assert [r["kind"] for r in records][-1] == "value_check"  # once, at the end
     # and the results are those of the unbroken sweep (run on the process pool)
     whole = {r["name"]: r for r in load(study / "study.json")["runs"]}
     for name, run in resumed.items():

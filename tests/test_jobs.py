@@ -149,8 +149,14 @@ def test_a_run_trains_through_a_worker_and_becomes_a_policy(service):
     assert (run.state, run.step, run.attempts, run.error) == ("succeeded", 20, 1, None)
     out = settings.resolve(run.run_dir)
     assert out == settings.runs_dir / ident
-    steps = [json.loads(line)["step"] for line in (out / "metrics.jsonl").read_text().splitlines()]
-    assert steps == [10, 20, 20]  # two train lines, the final evaluation
+    records = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    # two train lines, the final evaluation, the value check
+    assert [(r["kind"], r["step"]) for r in records] == [
+        ("train", 10),
+        ("train", 20),
+        ("eval", 20),
+        ("value_check", 20),
+    ]
     with sessions() as session:
         policy = session.scalars(select(Policy)).one()
     assert policy.id == run.result["policy_id"] and policy.training_run_id == ident

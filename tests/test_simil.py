@@ -342,7 +342,8 @@ def test_simil_rem_trains_only_on_knn_actions_and_resumes_exactly(
     assert isinstance(artifact, REM) and artifact.meta["algo"] == "simil-rem"
     assert artifact.meta["simil"]["k"] == 3 and artifact.meta["simil"]["rho"] == 5.0
     lines = (tmp_path / "whole" / "metrics.jsonl").read_text().splitlines()
-    assert [json.loads(x)["kind"] for x in lines] == ["collect", "train", "train", "train"]
+    kinds = [json.loads(x)["kind"] for x in lines]
+    assert kinds == ["collect", "train", "train", "train", "value_check"]
 
     class KilledError(Exception):
         pass

@@ -69,7 +69,9 @@ def test_a_killed_run_resumes_to_the_same_result(small_set, tmp_path, replay):
     for key, tensor in whole["weights"].items():
         assert torch.equal(tensor, resumed["weights"][key]), key
     lines = (tmp_path / "broken" / "metrics.jsonl").read_text().splitlines()
-    assert [json.loads(line)["step"] for line in lines] == [10, 20, 30, 40]
+    kinds = [(json.loads(line)["kind"], json.loads(line)["step"]) for line in lines]
+    assert kinds == [("train", 10), ("train", 20), ("train", 30), ("train", 40),
+                     ("value_check", 40)]  # fmt: skip
     assert lines == (tmp_path / "whole" / "metrics.jsonl").read_text().splitlines()
 
 
