@@ -58,7 +58,7 @@ import json
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -72,6 +72,7 @@ from policies.collection import (
     build_decision_sets,
     decision_sets_eta,
     objective_config,
+    play_days,
     save_decision_sets,
 )
 from policies.decision_policy import DecisionAgent
@@ -102,13 +103,14 @@ from simulator.decisions import DecisionConfig
 from simulator.env import EnvConfig
 from simulator.errors import InputError
 from simulator.files import write_atomically
-from simulator.objective import is_objective
+from simulator.objective import ObjectiveConfig, is_objective
 from simulator.problem import ProblemConfig
 from simulator.rewards import RewardConfig
 from simulator.transitions import (
     ALL_REWARD_KINDS,
     Transitions,
     dataset_transitions,
+    decision_transitions,
     monte_carlo_returns,
     n_step,
 )
@@ -120,6 +122,7 @@ __all__ = [
     "TRAIN_ALGORITHMS",
     "TrainConfig",
     "TrainResult",
+    "on_policy_value_check",
     "train",
     "value_check",
 ]
@@ -674,6 +677,28 @@ def value_check(
     }
 
 
+def on_policy_value_check(
+    learner: Learner,
+    dataset: Dataset,
+    decision: DecisionConfig,
+    objective: ObjectiveConfig,
+    days: Sequence[int],
+    split: str = "eval",
+) -> dict[str, float | int]:
+    """Q of the policy's own decisions against the returns it then earns.
+
+    The learner (as a :class:`~policies.decision_policy.DecisionAgent`) plays ``days`` of
+    ``split`` in the simulator; on the decision transitions of those days, the gap between
+    the mean of :math:`Q(s_j, π(s_j))` and the mean Monte Carlo return :math:`G_j` of the
+    same reward (the figures of :func:`value_check`). Unlike the check on the operators'
+    actions, both sides follow the same policy.
+    """
+    agent = DecisionAgent(learner, decision)
+    runs, _ = play_days(agent, dataset, days, EnvConfig(split=split))
+    played = decision_transitions([("policy", runs)], decision, objective)
+    return value_check(learner, played, split=split, source="policy")
+
+
 def _setup(
     config: TrainConfig,
     dataset: Dataset,
@@ -815,6 +840,15 @@ def train(
         notes["value_check"] = check_figures
         setup.meta["value_check"] = check_figures
         _append(out / METRICS, {"kind": "value_check", "step": step, **check_figures})
+        if isinstance(decision, DecisionConfig) and config.eval_days:
+            objective = transitions.reward_config
+            assert isinstance(objective, ObjectiveConfig)
+            own = on_policy_value_check(
+                learner, dataset, decision, objective, range(config.eval_days)
+            )
+            notes["value_check_on_policy"] = own
+            setup.meta["value_check_on_policy"] = own
+            _append(out / METRICS, {"kind": "value_check_on_policy", "step": step, **own})
     meta = {
         "algo": config.algo,
         "reward": config.reward,

@@ -170,7 +170,9 @@ def test_training_on_the_objective_reward_end_to_end(objective_set, tmp_path):
     assert check["rows"] == 21 * 96 and math.isfinite(check["relative_gap"])
     assert result.notes["sets"] == ["operators", "perturbed", "simil"]
     lines = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
-    assert [x["kind"] for x in lines][-2:] == ["eval", "value_check"]
+    assert [x["kind"] for x in lines][-3:] == ["eval", "value_check", "value_check_on_policy"]
+    own = result.notes["value_check_on_policy"]  # the policy's own decisions of 1 eval day
+    assert own["rows"] == 96 and math.isfinite(own["relative_gap"])
     policy, info = load_policy(str(tmp_path / "run" / "policy.pt"))
     assert isinstance(policy, DecisionAgent) and info.meta["n_step"] == 8
     assert info.meta["decision"]["decision_minutes"] == 15
