@@ -512,6 +512,7 @@ def _train(args: argparse.Namespace) -> None:
         learning_rate=args.learning_rate, batch_size=args.batch_size,
         target_tau=args.target_tau, target_update_interval=args.target_update_interval,
         encoder=args.encoder, lr_schedule=args.lr_schedule,
+        select_every=args.select_every, select_days=args.select_days,
     )  # fmt: skip
     phases = _PhaseBars()
     logger = logging.getLogger("policies.training")
@@ -568,6 +569,15 @@ def _train(args: argparse.Namespace) -> None:
         print(
             f"TOPR: {topr['positive_days']} of {topr['days']} days above the baseline "
             f"{topr['baseline']:.4g}; μ from BC after {topr['behaviour_steps']:,} updates"
+        )
+    chosen = result.notes.get("selection")
+    if chosen:
+        best = next(c for c in chosen["candidates"] if c["step"] == chosen["chosen_step"])
+        print(
+            f"selection: {len(chosen['candidates'])} candidates on {chosen['days']} training "
+            f"days; update {chosen['chosen_step']:,} chosen: {best['violating_days']} "
+            f"violating days, quality missed on {best['quality_missed_days']}, "
+            f"{best['energy_vs_recorded_pct']:+.2f} % corrected energy vs recorded"
         )
     t = result.last_train
     print(
@@ -867,6 +877,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--lr-schedule", choices=["constant", "linear"],
         help="learning rate: constant, or linear down to 5 %% (default: constant for "
         "pi1/pi2, linear for energy/cost)",
+    )  # fmt: skip
+    tr.add_argument(
+        "--select-every", type=int, metavar="N",
+        help="energy/cost: from half the run on, every N updates (and at the last) the "
+        "learner is a candidate, and the best candidate on held-out training days is the "
+        "policy (default 10000; 0: the last update's)",
+    )  # fmt: skip
+    tr.add_argument(
+        "--select-days", type=int, metavar="D",
+        help="energy/cost: training days each candidate plays, unshielded (default 365, "
+        "every day of the split; fewer are evenly spread; 0: no selection)",
     )  # fmt: skip
     tr.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
     tr.add_argument("--json", action="store_true", help="print the summary as JSON")

@@ -34,6 +34,10 @@ The run directory holds
     before the updates, ``simil-rem`` logs ``{"kind": "k_selection", "step": 0, …}`` (the
     k table) and ``{"kind": "collect", "step": 0, …}``, ``topr`` ``{"kind":
     "behaviour", "step": 0, …}``;
+``candidates/step-NNNNNNN.pt``
+    objective rewards: the learner at every ``select_every`` updates from half the run on
+    and at the last (loadable policies); each played the training days (``{"kind":
+    "select", …}`` lines) and the best by :func:`selection_score` is ``policy.pt``;
 ``checkpoint.pt``
     every ``checkpoint_every`` updates and at the end: learner (networks, optimiser, its
     random generator; TOPR's behaviour network), replay (priorities, its random
@@ -53,6 +57,7 @@ progress as ``logging`` records of the logger ``policies.training`` (attributes
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import logging
@@ -65,6 +70,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from numpy.typing import NDArray
 
 from policies.collection import (
     SETS,
@@ -76,7 +82,7 @@ from policies.collection import (
     save_decision_sets,
 )
 from policies.decision_policy import DecisionAgent
-from policies.evaluation import rollout
+from policies.evaluation import EvalConfig, evaluate, rollout
 from policies.learners import ALGORITHMS, Learner, make_learner
 from policies.learners.imitation import (
     BC,
@@ -100,7 +106,7 @@ from policies.simil import (
 )
 from simulator.dataset import Dataset, read_dataset
 from simulator.decisions import DecisionConfig
-from simulator.env import EnvConfig
+from simulator.env import DayEpisodes, EnvConfig
 from simulator.errors import InputError
 from simulator.files import write_atomically
 from simulator.objective import ObjectiveConfig, is_objective
@@ -123,6 +129,7 @@ __all__ = [
     "TrainConfig",
     "TrainResult",
     "on_policy_value_check",
+    "selection_score",
     "train",
     "value_check",
 ]
@@ -134,6 +141,7 @@ RUN = "run.json"
 SIMIL_POLICY = "simil.npz"
 SIMIL_TRANSITIONS = "simil-transitions.npz"
 BEHAVIOUR = "behaviour.pt"
+CANDIDATES = "candidates"
 
 #: ``--algo`` of the SIMIL paper's method: REM on the k-NN policy's transitions.
 SIMIL_REM = "simil-rem"
@@ -153,6 +161,8 @@ OBJECTIVE_DEFAULTS: dict[str, Any] = {
     "encoder": "mlp",
     "lr_schedule": "linear",
     "bcq_threshold": 0.05,
+    "select_every": 10_000,
+    "select_days": 365,
 }
 #: The fields of :class:`TrainConfig` that override the learner's configuration.
 _LEARNER_FIELDS = ("learning_rate", "batch_size", "target_tau", "target_update_interval")
@@ -219,6 +229,14 @@ class TrainConfig:
         ``constant`` (the paper's) or ``linear``: the learning rate falls linearly to 5 %
         of ``learning_rate`` over the run, so that the last policy is a settled one
         (None: ``constant`` for Π1/Π2, :data:`OBJECTIVE_DEFAULTS` otherwise).
+    select_every, select_days
+        Objective rewards: every ``select_every`` updates from half the run on, and at the
+        last, the learner is a *candidate*: it plays ``select_days`` training days (all of
+        them by default; fewer are evenly spread over the split), unshielded, in the
+        simulator, and the candidate of fewest violating days, then fewest days with
+        quality missed, then least corrected energy is the run's policy
+        (:func:`selection_score`). 0 (either): the last update's policy. None:
+        :data:`OBJECTIVE_DEFAULTS`. The evaluation year is never played.
     """
 
     algo: str = "rem"
@@ -246,6 +264,8 @@ class TrainConfig:
     target_update_interval: int | None = None
     encoder: str | None = None
     lr_schedule: str | None = None
+    select_every: int | None = None
+    select_days: int | None = None
 
     def __post_init__(self) -> None:
         for name, value, choices in (
@@ -285,7 +305,7 @@ class TrainConfig:
                     f"({self.reward}) decide every minute; the objective rewards "
                     "(energy, cost) take an interval"
                 )
-            for name in ("n_step", "sets"):
+            for name in ("n_step", "sets", "select_every", "select_days"):
                 if getattr(self, name):
                     raise InputError(
                         f"--{name.replace('_', '-')} is for the objective rewards (energy, cost)"
@@ -299,6 +319,10 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and (not _is_int(value) or value < 1):
                 raise InputError(f"{_flag(name)} {value!r}: give a positive integer")
+        for name in ("select_every", "select_days"):
+            value = getattr(self, name)
+            if value is not None and (not _is_int(value) or value < 0):
+                raise InputError(f"{_flag(name)} {value!r}: give an integer >= 0 (0: none)")
         if self.decision_minutes is not None:
             DecisionConfig(decision_minutes=self.decision_minutes)  # the interval's checks
         unknown = [s for s in self.sets if s not in SETS]
@@ -699,6 +723,43 @@ def on_policy_value_check(
     return value_check(learner, played, split=split, source="policy")
 
 
+def spread_days(n_days: int, count: int) -> NDArray[np.int64]:
+    """``count`` of ``n_days`` episode indices evenly spread over them, first and last
+    included (all of them when ``count`` ≥ ``n_days``)."""
+    if n_days < 1:
+        raise InputError("candidate selection: the train split has no complete day")
+    if count >= n_days:
+        return np.arange(n_days, dtype=np.int64)
+    result: NDArray[np.int64] = np.unique(np.linspace(0, n_days - 1, count).round()).astype(
+        np.int64
+    )
+    return result
+
+
+def selection_score(totals: dict[str, Any]) -> tuple[int, int, float]:
+    """The order of candidates (smaller is better), the report's rule: violating days
+    (any minute below the safety level or overflowing), then days with the quality
+    condition missed, then the corrected energy against the record (%)."""
+    return (
+        int(totals["violating_days"]),
+        int(totals["quality_missed_days"]),
+        float(totals["energy_vs_recorded_pct"]),
+    )
+
+
+#: What a ``select`` line of the metrics keeps of a candidate's totals.
+_SELECT_FIGURES = (
+    "days",
+    "violating_days",
+    "quality_missed_days",
+    "energy_vs_recorded_pct",
+    "minutes_below_safety",
+    "minutes_overflow",
+    "pump_starts_per_day",
+    "switches_per_day",
+)
+
+
 def _setup(
     config: TrainConfig,
     dataset: Dataset,
@@ -777,34 +838,81 @@ def train(
         config.replay, setup.transitions, split="train", seed=config.seed, **options
     )
     learner = setup.learner
+    minute_reward = "pi1" if config.objective else config.reward  # the env's own figures
+    env_config = replace(EnvConfig(), reward=minute_reward, split="eval")
+    decision = setup.transitions.problem_config
+    select_every = int(config.setting("select_every") or 0)
+    select_days = int(config.setting("select_days") or 0)
+    select_on: NDArray[np.int64] | None = None
+    if isinstance(decision, DecisionConfig) and select_every and select_days:
+        select_on = spread_days(
+            len(DayEpisodes(dataset.frame, "train", env_config.problem)), select_days
+        )
+    selection: dict[str, Any] = {"candidates": [], "best": None}
     step = 0
     if resume:
         state = torch.load(checkpoint_path, weights_only=True)
         learner.load_state_dict(state["learner"])
         replay.load_state_dict(state["replay"])
         step = int(state["step"])
+        selection = state.get("selection", selection)
         # Lines logged after the checkpoint will be logged again.
         lines = (out / METRICS).read_text().splitlines() if (out / METRICS).exists() else []
         kept = [line for line in lines if json.loads(line)["step"] <= step]
         (out / METRICS).write_text("".join(line + "\n" for line in kept))
-
-    minute_reward = "pi1" if config.objective else config.reward  # the env's own figures
-    env_config = replace(EnvConfig(), reward=minute_reward, split="eval")
-    decision = setup.transitions.problem_config
 
     def acting() -> Any:  # noqa: ANN401 - a minute policy
         if isinstance(decision, DecisionConfig):
             return DecisionAgent(learner, decision)
         return learner.act
 
-    def evaluate() -> dict[str, float | int]:
+    def evaluate_days(chosen: int | None = None) -> dict[str, float | int]:
         figures = rollout(acting(), dataset, env_config, days=range(config.eval_days))
         record: dict[str, float | int] = {"step": step, **figures.as_dict()}
+        if chosen is not None:  # the selected candidate's figures, after the last update
+            record["policy_step"] = chosen
         _append(out / METRICS, {"kind": "eval", **record})
         return record
 
+    def meta(extra: dict[str, Any]) -> dict[str, Any]:
+        return {
+            "algo": config.algo,
+            "reward": config.reward,
+            "replay": config.replay,
+            "steps": step,
+            "seed": config.seed,
+            "dataset_sha256": dataset.sha256,
+            # the minute observations the policy is called with (a decision learner builds
+            # its own from them: "decision" in setup.meta)
+            "problem": (
+                ProblemConfig() if config.objective else transitions.problem_config
+            ).to_dict(),
+            "rewards": transitions.reward_config.to_dict(),
+            **setup.meta,
+            **extra,
+        }
+
+    def candidate() -> None:
+        """Play the selection's training days; keep the learner if it is the best so far."""
+        assert select_on is not None
+        played = evaluate(
+            acting(), dataset, EvalConfig(split="train", env=env_config), select_on.tolist()
+        ).totals()
+        record = {"step": step, **{k: played[k] for k in _SELECT_FIGURES}}
+        _append(out / METRICS, {"kind": "select", **record})
+        learner.save(out / CANDIDATES / f"step-{step:07d}.pt", meta({"candidate": record}))
+        selection["candidates"].append(record)
+        best = selection["best"]
+        if best is None or selection_score(record) < selection_score(best["record"]):
+            selection["best"] = {"record": record, "state": copy.deepcopy(learner.state_dict())}
+
     def save_checkpoint() -> None:
-        state = {"learner": learner.state_dict(), "replay": replay.state_dict(), "step": step}
+        state = {
+            "learner": learner.state_dict(),
+            "replay": replay.state_dict(),
+            "step": step,
+            "selection": selection,
+        }
         write_atomically(checkpoint_path, lambda p: torch.save(state, p))
 
     t0 = time.perf_counter()
@@ -830,15 +938,37 @@ def train(
             _append(out / METRICS, {"kind": "train", "step": step, **last_train})
             window = {}
         if config.eval_every and step % config.eval_every == 0 and config.eval_days:
-            last_eval = evaluate()
+            last_eval = evaluate_days()
+        if select_on is not None and (
+            step == config.steps or (step % select_every == 0 and 2 * step >= config.steps)
+        ):
+            candidate()
         if step % config.checkpoint_every == 0 or step == config.steps:
             save_checkpoint()
     if config.eval_days and (last_eval is None or last_eval["step"] != step):
-        last_eval = evaluate()
+        last_eval = evaluate_days()
+    extra: dict[str, Any] = {}
+    best = selection["best"]
+    if best is not None:
+        if best["record"]["step"] != step:
+            learner.load_state_dict(best["state"])
+        chosen = {
+            "rule": "fewest violating days, then fewest days with quality missed, then least "
+            "corrected energy (%) on the training days played, unshielded",
+            "split": "train",
+            "days": len(select_on) if select_on is not None else 0,
+            "chosen_step": best["record"]["step"],
+            "candidates": selection["candidates"],
+        }
+        notes["selection"] = chosen
+        extra["selection"] = chosen
+        extra["policy_step"] = best["record"]["step"]
+        if config.eval_days and best["record"]["step"] != step:
+            last_eval = evaluate_days(best["record"]["step"])
     if not isinstance(learner, BC):  # imitation learners have no values to check
         check_figures = value_check(learner, transitions)
         notes["value_check"] = check_figures
-        setup.meta["value_check"] = check_figures
+        extra["value_check"] = check_figures
         _append(out / METRICS, {"kind": "value_check", "step": step, **check_figures})
         if isinstance(decision, DecisionConfig) and config.eval_days:
             objective = transitions.reward_config
@@ -847,21 +977,8 @@ def train(
                 learner, dataset, decision, objective, range(config.eval_days)
             )
             notes["value_check_on_policy"] = own
-            setup.meta["value_check_on_policy"] = own
+            extra["value_check_on_policy"] = own
             _append(out / METRICS, {"kind": "value_check_on_policy", "step": step, **own})
-    meta = {
-        "algo": config.algo,
-        "reward": config.reward,
-        "replay": config.replay,
-        "steps": step,
-        "seed": config.seed,
-        "dataset_sha256": dataset.sha256,
-        # the minute observations the policy is called with (a decision learner builds its
-        # own from them: "decision" in setup.meta)
-        "problem": (ProblemConfig() if config.objective else transitions.problem_config).to_dict(),
-        "rewards": transitions.reward_config.to_dict(),
-        **setup.meta,
-    }
-    learner.save(out / POLICY, meta)  # written atomically by the learner
+    learner.save(out / POLICY, meta(extra))  # written atomically by the learner
     seconds = time.perf_counter() - t0
     return TrainResult(out, step, seconds, last_train, last_eval, notes)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -24,7 +25,7 @@ from policies.evaluation import EvalConfig, evaluate
 from policies.learners import make_learner
 from policies.operator_policy import OperatorPolicy
 from policies.replay.buffers import Batch
-from policies.training import TrainConfig, train
+from policies.training import TrainConfig, selection_score, train
 from simulator.dataset import read_dataset, write_dataset
 from simulator.decisions import DecisionConfig
 from simulator.env import EnvConfig
@@ -183,10 +184,63 @@ def test_training_on_the_objective_reward_end_to_end(objective_set, tmp_path):
     assert simil.notes["sets"] == ["simil"] and simil.notes["simil"]["rho"] == 0.5
 
 
+def test_the_run_serves_its_best_candidate_on_the_training_days(objective_set, tmp_path):
+    """Candidates at updates 20, 30 and 40 each play 3 training days; the policy is the one
+    of fewest violating days, then quality misses, then least corrected energy, and its
+    figures are those of the evaluation of the same days."""
+    config = TrainConfig(algo="rem", reward="energy", steps=40, log_every=20, eval_days=0,
+                         encoder="mlp", batch_size=16, select_every=10, select_days=3)  # fmt: skip
+    result = train(objective_set, tmp_path / "run", config)
+    lines = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    selects = [x for x in lines if x["kind"] == "select"]
+    assert [x["step"] for x in selects] == [20, 30, 40]
+    chosen = result.notes["selection"]
+    best = min(selects, key=selection_score)
+    assert chosen["chosen_step"] == best["step"] and chosen["days"] == 3
+    candidate = tmp_path / "run" / "candidates" / f"step-{best['step']:07d}.pt"
+    served, info = load_policy(str(tmp_path / "run" / "policy.pt"))
+    again, _ = load_policy(str(candidate))
+    assert info.meta["policy_step"] == best["step"] and info.meta["steps"] == 40
+    dataset = read_dataset(objective_set)
+    days = [0, 10, 20]  # three of the 21 training days, evenly spread
+    totals = [
+        evaluate(p, dataset, EvalConfig(split="train"), days).totals() for p in (served, again)
+    ]
+    assert totals[0]["energy_kwh"] == totals[1]["energy_kwh"]
+    assert totals[0]["energy_vs_recorded_pct"] == pytest.approx(best["energy_vs_recorded_pct"])
+    assert totals[0]["violating_days"] == best["violating_days"]
+
+    class KilledError(Exception):
+        pass
+
+    def kill_at_35(step, figures):
+        if step == 35:
+            raise KilledError
+
+    broken = replace(config, checkpoint_every=20)  # resumed from update 20: 30 is replayed
+    with pytest.raises(KilledError):
+        train(objective_set, tmp_path / "broken", broken, progress=kill_at_35)
+    resumed = train(objective_set, tmp_path / "broken", broken, resume=True)
+    assert resumed.notes["selection"] == chosen
+    whole = torch.load(tmp_path / "run" / "policy.pt", weights_only=True)
+    again = torch.load(tmp_path / "broken" / "policy.pt", weights_only=True)
+    for key, tensor in whole["weights"].items():
+        assert torch.equal(tensor, again["weights"][key]), key
+
+
+def test_the_selection_ranks_violations_before_energy():
+    safe = {"violating_days": 0, "quality_missed_days": 2, "energy_vs_recorded_pct": 1.0}
+    cheap = {"violating_days": 1, "quality_missed_days": 0, "energy_vs_recorded_pct": -9.0}
+    better = {**safe, "quality_missed_days": 0}
+    assert sorted([cheap, safe, better], key=selection_score) == [better, safe, cheap]
+
+
 @pytest.mark.parametrize(
     ("changes", "message"),
     [
         ({"reward": "pi1", "decision_minutes": 15}, "the paper's rewards"),
+        ({"reward": "pi1", "select_days": 5}, "--select-days is for the objective rewards"),
+        ({"reward": "energy", "select_every": -1}, "--select-every -1: give an integer >= 0"),
         ({"reward": "energy", "algo": "topr"}, "does not learn the objective reward"),
         ({"reward": "pi1", "n_step": 3}, "--n-step is for the objective rewards"),
         ({"reward": "energy", "sets": ("logs",)}, "--sets logs"),
