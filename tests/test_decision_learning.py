@@ -317,6 +317,26 @@ def test_data_transitions_refuses_bad_options_before_any_work(objective_set, cap
     assert "--decision-minutes 7" in capsys.readouterr().err
 
 
+def test_train_prints_the_served_candidate_and_refuses_bad_selection_options(
+    objective_set, tmp_path, capsys
+):
+    from app.cli import main
+
+    common = ["train", "--algo", "rem", "--reward", "energy", "--steps", "20", "--eval-days",
+              "0", "--batch-size", "16", "--encoder", "mlp", "--data", str(objective_set)]  # fmt: skip
+    assert main([*common, "--select-days", "-1", "--out", str(tmp_path / "bad")]) == 2
+    assert "--select-days -1: give an integer >= 0" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()
+    out = tmp_path / "run"
+    assert main([*common, "--select-every", "10", "--select-days", "2", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    steps = [json.loads(x)["step"] for x in (out / "metrics.jsonl").read_text().splitlines()
+             if json.loads(x)["kind"] == "select"]  # fmt: skip
+    assert steps == [10, 20]
+    chosen = torch.load(out / "policy.pt", weights_only=True)["meta"]["policy_step"]
+    assert f"selection: 2 candidates on 2 training days; update {chosen} chosen" in printed
+
+
 def test_the_objective_table_aggregates_seeds_and_the_shield():
     from app.experiments import objective_table
 

@@ -2,7 +2,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from simulator.errors import InputError
@@ -147,11 +147,17 @@ def test_a_longer_control_step():
     blocks=st.lists(st.tuples(st.integers(0, 4), st.integers(1, 90)), min_size=1, max_size=8),
     demand=st.floats(0.0, 1600.0),
 )
+# found by Hypothesis: the tank runs dry and NP4 then fights a demand above its flow, and
+# EPANET reports the empty tank's head 5·10⁻⁵ m below its floor
+@example(level=0.5, blocks=[(0, 29), (4, 23)], demand=1501.0)
 def test_levels_stay_physical_and_water_is_conserved(engine, level, blocks, demand):
     actions = np.concatenate([np.full(n, a) for a, n in blocks])
     engine.reset(level)
     trace = engine.run(actions, np.full(len(actions), demand))
-    assert (trace.tank_level_end_m >= -1e-9).all() and (trace.tank_level_end_m <= 10 + 1e-9).all()
+    # within EPANET's own numerical slack at an empty or full tank (0.1 mm, 0.16 m³)
+    slack = 1e-4
+    level_end = trace.tank_level_end_m
+    assert (level_end >= -slack).all() and (level_end <= 10 + slack).all()
     assert (trace.energy_kwh >= 0).all()
     assert (trace.power_kw[actions == 0] == 0).all()
     normal = ~(trace.overflow | trace.empty)
