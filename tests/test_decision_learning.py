@@ -322,8 +322,9 @@ def test_train_prints_the_served_candidate_and_refuses_bad_selection_options(
 ):
     from app.cli import main
 
-    common = ["train", "--algo", "rem", "--reward", "energy", "--steps", "20", "--eval-days",
-              "0", "--batch-size", "16", "--encoder", "mlp", "--data", str(objective_set)]  # fmt: skip
+    common = ["train", "--algo", "rem", "--reward", "energy", "--steps", "20",
+              "--eval-days", "0", "--batch-size", "16", "--encoder", "mlp",
+              "--data", str(objective_set)]  # fmt: skip
     assert main([*common, "--select-days", "-1", "--out", str(tmp_path / "bad")]) == 2
     assert "--select-days -1: give an integer >= 0" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
