@@ -881,7 +881,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument(
         "--select-every", type=int, metavar="N",
         help="energy/cost: from half the run on, every N updates (and at the last) the "
-        "learner is a candidate, and the best candidate on held-out training days is the "
+        "learner is a candidate, and the best candidate on the training days played is the "
         "policy (default 10000; 0: the last update's)",
     )  # fmt: skip
     tr.add_argument(

@@ -103,6 +103,7 @@ __all__ = [
     "collect_transitions",
     "phi_columns",
     "select_k",
+    "spread_days",
     "validation_days",
 ]
 
@@ -717,17 +718,24 @@ class SimilPolicy:
 
 
 # ---------------------------------------------------------------------- choosing k
+def spread_days(n_days: int, count: int) -> NDArray[np.int64]:
+    """``count`` of ``n_days`` episode indices evenly spread over them, first and last
+    included (all of them when ``count`` ≥ ``n_days``)."""
+    if count >= n_days:
+        return np.arange(n_days, dtype=np.int64)
+    result: NDArray[np.int64] = np.unique(np.linspace(0, n_days - 1, count).round()).astype(
+        np.int64
+    )
+    return result
+
+
 def validation_days(n_days: int, count: int) -> NDArray[np.int64]:
     """``count`` episode indices of ``n_days`` evenly spread over them (first and last
     included), for :func:`select_k`; at most ``n_days − 1`` so that one day is left to
     imitate."""
     if n_days < 2:
         raise InputError(f"k selection needs at least 2 training days, the split has {n_days}")
-    count = min(_positive_int("k_days", count), n_days - 1)
-    result: NDArray[np.int64] = np.unique(np.linspace(0, n_days - 1, count).round()).astype(
-        np.int64
-    )
-    return result
+    return spread_days(n_days, min(_positive_int("k_days", count), n_days - 1))
 
 
 @dataclass(frozen=True)

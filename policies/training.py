@@ -103,6 +103,7 @@ from policies.simil import (
     SimilRollouts,
     collect_transitions,
     select_k,
+    spread_days,
 )
 from simulator.dataset import Dataset, read_dataset
 from simulator.decisions import DecisionConfig
@@ -723,23 +724,11 @@ def on_policy_value_check(
     return value_check(learner, played, split=split, source="policy")
 
 
-def spread_days(n_days: int, count: int) -> NDArray[np.int64]:
-    """``count`` of ``n_days`` episode indices evenly spread over them, first and last
-    included (all of them when ``count`` ≥ ``n_days``)."""
-    if n_days < 1:
-        raise InputError("candidate selection: the train split has no complete day")
-    if count >= n_days:
-        return np.arange(n_days, dtype=np.int64)
-    result: NDArray[np.int64] = np.unique(np.linspace(0, n_days - 1, count).round()).astype(
-        np.int64
-    )
-    return result
-
-
 def selection_score(totals: dict[str, Any]) -> tuple[int, int, float]:
-    """The order of candidates (smaller is better), the report's rule: violating days
-    (any minute below the safety level or overflowing), then days with the quality
-    condition missed, then the corrected energy against the record (%)."""
+    """The order of candidates (smaller is better): violating days (any minute below the
+    safety level or overflowing), then days with the quality condition missed, then the
+    corrected energy against the record (%) — the report's rule
+    (``app.reports.best_policy``) with the quality condition between its two terms."""
     return (
         int(totals["violating_days"]),
         int(totals["quality_missed_days"]),
@@ -845,9 +834,10 @@ def train(
     select_days = int(config.setting("select_days") or 0)
     select_on: NDArray[np.int64] | None = None
     if isinstance(decision, DecisionConfig) and select_every and select_days:
-        select_on = spread_days(
-            len(DayEpisodes(dataset.frame, "train", env_config.problem)), select_days
-        )
+        n_days = len(DayEpisodes(dataset.frame, "train", env_config.problem))
+        if not n_days:
+            raise InputError("candidate selection: the train split has no complete day")
+        select_on = spread_days(n_days, select_days)
     selection: dict[str, Any] = {"candidates": [], "best": None}
     step = 0
     if resume:
@@ -950,13 +940,14 @@ def train(
     extra: dict[str, Any] = {}
     best = selection["best"]
     if best is not None:
+        assert select_on is not None  # candidates are only made where days are played
         if best["record"]["step"] != step:
             learner.load_state_dict(best["state"])
         chosen = {
             "rule": "fewest violating days, then fewest days with quality missed, then least "
             "corrected energy (%) on the training days played, unshielded",
             "split": "train",
-            "days": len(select_on) if select_on is not None else 0,
+            "days": len(select_on),
             "chosen_step": best["record"]["step"],
             "candidates": selection["candidates"],
         }
