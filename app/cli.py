@@ -511,7 +511,7 @@ def _train(args: argparse.Namespace) -> None:
         sets=tuple(s.strip() for s in (args.sets or "").split(",") if s.strip()),
         learning_rate=args.learning_rate, batch_size=args.batch_size,
         target_tau=args.target_tau, target_update_interval=args.target_update_interval,
-        encoder=args.encoder, lr_schedule=args.lr_schedule,
+        encoder=args.encoder, lr_schedule=args.lr_schedule, huber_delta=args.huber_delta,
         select_every=args.select_every, select_days=args.select_days,
     )  # fmt: skip
     phases = _PhaseBars()
@@ -853,7 +853,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="energy/cost: minutes between decisions (default: the transitions', built at 15)",
     )  # fmt: skip
     tr.add_argument(
-        "--n-step", type=int, metavar="N", help="energy/cost: n-step returns (default 4)"
+        "--n-step", type=int, metavar="N", help="energy/cost: n-step returns (default 8)"
     )
     tr.add_argument(
         "--sets", metavar="LIST",
@@ -877,6 +877,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--lr-schedule", choices=["constant", "linear"],
         help="learning rate: constant, or linear down to 5 %% (default: constant for "
         "pi1/pi2, linear for energy/cost)",
+    )  # fmt: skip
+    tr.add_argument(
+        "--huber-delta", type=float, metavar="D",
+        help="width of the Huber TD loss's quadratic zone, in reward units (default 1)",
     )  # fmt: skip
     tr.add_argument(
         "--select-every", type=int, metavar="N",

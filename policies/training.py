@@ -166,7 +166,13 @@ OBJECTIVE_DEFAULTS: dict[str, Any] = {
     "select_days": 365,
 }
 #: The fields of :class:`TrainConfig` that override the learner's configuration.
-_LEARNER_FIELDS = ("learning_rate", "batch_size", "target_tau", "target_update_interval")
+_LEARNER_FIELDS = (
+    "learning_rate",
+    "batch_size",
+    "target_tau",
+    "target_update_interval",
+    "huber_delta",
+)
 
 _log = logging.getLogger(__name__)
 
@@ -226,6 +232,11 @@ class TrainConfig:
     learning_rate, batch_size, target_tau, target_update_interval, encoder
         The learner's settings (None: the paper's Table 1 for Π1/Π2,
         :data:`OBJECTIVE_DEFAULTS` for the objective rewards).
+    huber_delta
+        Width δ of the Huber TD loss's quadratic zone, in reward units: the loss is
+        ½e² for |e| ≤ δ and δ(|e| − ½δ) beyond, so a TD error e larger than δ pulls with
+        a gradient of δ only (None: 1, the DQN papers' value for rewards clipped to
+        [−1, 1]).
     lr_schedule
         ``constant`` (the paper's) or ``linear``: the learning rate falls linearly to 5 %
         of ``learning_rate`` over the run, so that the last policy is a settled one
@@ -265,6 +276,7 @@ class TrainConfig:
     target_update_interval: int | None = None
     encoder: str | None = None
     lr_schedule: str | None = None
+    huber_delta: float | None = None
     select_every: int | None = None
     select_days: int | None = None
 
@@ -333,6 +345,13 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and not (isinstance(value, int | float) and value >= 0):
                 raise InputError(f"{_flag(name)} {value!r}: give a number >= 0")
+        delta = self.huber_delta
+        if delta is not None and (
+            isinstance(delta, bool)
+            or not isinstance(delta, int | float)
+            or not (math.isfinite(delta) and delta > 0)
+        ):
+            raise InputError(f"--huber-delta {delta!r}: give a finite number > 0")
         if self.encoder not in (None, "lstm", "mlp"):
             raise InputError(f"--encoder {self.encoder!r}: expected lstm or mlp")
         if self.lr_schedule not in (None, "constant", "linear"):

@@ -245,11 +245,34 @@ def test_the_selection_ranks_violations_before_energy():
         ({"reward": "pi1", "n_step": 3}, "--n-step is for the objective rewards"),
         ({"reward": "energy", "sets": ("logs",)}, "--sets logs"),
         ({"reward": "energy", "decision_minutes": 7}, "it must divide the day"),
+        ({"reward": "energy", "huber_delta": 0}, "--huber-delta 0: give a finite number > 0"),
+        ({"reward": "energy", "huber_delta": float("inf")}, "--huber-delta inf"),
     ],
 )
 def test_bad_objective_runs_are_refused(changes, message):
     with pytest.raises(InputError, match=message):
         TrainConfig(**{"algo": "rem", "steps": 10, **changes})
+
+
+def test_the_huber_width_reaches_the_learner_and_caps_the_gradient():
+    from policies.training import _learner_overrides
+
+    config = TrainConfig(algo="rem", reward="energy", steps=10, huber_delta=20.0)
+    overrides = _learner_overrides(config)
+    assert overrides["huber_delta"] == 20.0
+    learner = make_learner("rem", network=NETWORK, **overrides)
+    assert learner.config.huber_delta == 20.0
+    # a TD error of 30: beyond δ = 20 the loss grows by δ per unit of error, δ(|e| − δ/2)
+    q = torch.tensor([0.0], requires_grad=True)
+    loss = learner.td_loss(q, torch.tensor([30.0]))
+    loss.sum().backward()
+    assert loss.item() == pytest.approx(20.0 * (30.0 - 10.0))
+    assert q.grad is not None and q.grad.item() == pytest.approx(-20.0)
+    # within δ the loss is ½e²: an error of 5 pulls with 5
+    assert learner.td_loss(torch.tensor([0.0]), torch.tensor([5.0])).item() == pytest.approx(12.5)
+    # unset: the learner's own default (1)
+    default = _learner_overrides(TrainConfig(algo="rem", reward="energy", steps=10))
+    assert "huber_delta" not in default
 
 
 def test_a_run_with_another_interval_is_refused_before_any_work(objective_set, tmp_path):
