@@ -4,7 +4,8 @@ An upload goes through :func:`simulator.scada.import_scada`, the validated impor
 ``pumpsched data import``: any bad row fails the import (naming its line) unless
 ``repair``, and nothing is written then — neither the data set nor a row. The data set is
 written atomically into ``<data dir>/datasets/<id>/``; the uploaded file itself is kept
-only while it is imported.
+only while it is imported. The import runs outside any database transaction (on SQLite
+none holds the write lock meanwhile); only the row's insert is one.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import shutil
 from pathlib import Path, PurePath
 from typing import Any, BinaryIO
 
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, sessionmaker
 
 from app.crud import new_id
 from app.errors import FieldError
@@ -55,8 +56,10 @@ def register_dataset(
     name: str | None = None,
     ident: str | None = None,
     import_report: dict[str, Any] | None = None,
+    days_per_split: dict[str, int] | None = None,
 ) -> DataSet:
-    """Add a row for ``dataset`` (written by :func:`simulator.dataset.write_dataset`)."""
+    """Add a row for ``dataset`` (written by :func:`simulator.dataset.write_dataset`);
+    ``days_per_split`` is counted here unless given."""
     if dataset.path is None or not dataset.sha256:
         raise InputError("only a data set written to disk can be registered")
     manifest = dataset.manifest
@@ -73,7 +76,7 @@ def register_dataset(
         first_timestamp=str(manifest.get("first_timestamp")),
         last_timestamp=str(manifest.get("last_timestamp")),
         rows_per_split={k: int(v) for k, v in dict(manifest.get("rows_per_split", {})).items()},
-        days_per_split=_days_per_split(dataset),
+        days_per_split=days_per_split if days_per_split is not None else _days_per_split(dataset),
         import_report=import_report or {},
     )
     session.add(row)
@@ -96,7 +99,7 @@ def _upload_name(filename: str | None) -> str:
 
 
 def import_upload(
-    session: Session,
+    sessions: sessionmaker[Session],
     settings: Settings,
     upload: BinaryIO,
     filename: str | None,
@@ -107,8 +110,9 @@ def import_upload(
 ) -> DataSet:
     """Import the SCADA log ``upload`` (named ``filename``) as a new data set and row.
 
-    The row is committed here, so that the data set on disk and its row come together:
-    when the commit fails, the data set is removed again.
+    The log is imported with no transaction open; the row is then added and committed
+    in a session of ``sessions`` of its own, so that the data set on disk and its row
+    come together: when the commit fails, the data set is removed again.
 
     Raises
     ------
@@ -140,13 +144,14 @@ def import_upload(
             "derived": list(report.derived),
         }
         try:
-            row = register_dataset(
-                session, settings, report.dataset, name=name or Path(log_name).stem,
-                ident=ident, import_report=summary,
-            )  # fmt: skip
-            session.commit()
+            days = _days_per_split(report.dataset)
+            with sessions() as session:
+                row = register_dataset(
+                    session, settings, report.dataset, name=name or Path(log_name).stem,
+                    ident=ident, import_report=summary, days_per_split=days,
+                )  # fmt: skip
+                session.commit()
         except BaseException:
-            session.rollback()
             shutil.rmtree(target, ignore_errors=True)
             raise
         return row

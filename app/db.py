@@ -1,9 +1,12 @@
 """The database: engines, sessions, time stamps and the Alembic migrations.
 
-SQLite (the default) runs in WAL mode with a 30 s busy timeout, and every transaction
-starts with ``BEGIN IMMEDIATE``: it takes the write lock at once, so that the API and
-the worker processes queue for it instead of failing when a read turns into a write.
-PostgreSQL runs with the driver's defaults (read committed).
+SQLite (the default) runs in WAL mode with a 30 s busy timeout. A transaction that may
+write starts with ``BEGIN IMMEDIATE``: it takes the write lock at once, so that the API
+and the worker processes queue for it instead of failing when a read turns into a write.
+A read-only transaction (an engine made by :func:`read_only`: the API's lookups and
+``GET`` routes) starts with a deferred ``BEGIN``: in WAL mode it reads a snapshot and
+neither waits for the write lock nor holds it. PostgreSQL runs with the driver's
+defaults (read committed).
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ __all__ = [
     "is_sqlite",
     "make_engine",
     "make_sessionmaker",
+    "read_only",
     "upgrade",
     "utcnow",
 ]
@@ -37,6 +41,8 @@ __all__ = [
 #: The folder of the Alembic environment and its revisions.
 MIGRATIONS = Path(__file__).parent / "migrations"
 SQLITE_BUSY_TIMEOUT_S = 30.0
+#: Execution option of the engines :func:`read_only` makes.
+_READ_ONLY = "pumpsched_read_only"
 
 
 def utcnow() -> datetime:
@@ -82,7 +88,16 @@ def _sqlite_connect(dbapi_connection: DBAPIConnection, _: ConnectionPoolEntry) -
 
 
 def _sqlite_begin(connection: Connection) -> None:
-    connection.exec_driver_sql("BEGIN IMMEDIATE")
+    if connection.get_execution_options().get(_READ_ONLY, False):
+        connection.exec_driver_sql("BEGIN")  # deferred: a snapshot, no write lock
+    else:
+        connection.exec_driver_sql("BEGIN IMMEDIATE")
+
+
+def read_only(engine: Engine) -> Engine:
+    """``engine`` (the same pool) for read-only transactions: on SQLite they begin deferred
+    and never take the write lock; a write in one may fail with ``database is locked``."""
+    return engine.execution_options(**{_READ_ONLY: True})
 
 
 def make_engine(url: str) -> Engine:
@@ -123,7 +138,7 @@ def upgrade(engine: Engine, revision: str = "head") -> str | None:
 
 def current_revision(engine: Engine) -> str | None:
     """The revision the database is at (``None`` before the first migration)."""
-    with engine.connect() as connection:
+    with read_only(engine).connect() as connection:
         return MigrationContext.configure(connection).get_current_revision()
 
 

@@ -23,10 +23,11 @@ from sqlalchemy.orm import Session, sessionmaker
 from starlette.datastructures import Headers
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from app.api.auth import ApiKeyMiddleware
 from app.api.router import api_router
 from app.api.routes import health
 from app.dashboard import router as dashboard_router
-from app.db import head_revision, make_engine, make_sessionmaker
+from app.db import head_revision, make_engine, make_sessionmaker, read_only
 from app.errors import ConflictError, FieldError, NotFoundError
 from app.metrics import LatencyMiddleware, ServiceMetrics
 from app.plans import PolicyCache, warm_up
@@ -175,7 +176,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     settings = settings if settings is not None else Settings()
     engine = make_engine(settings.database_url)
     sessions = make_sessionmaker(engine)
-    metrics = ServiceMetrics(sessions)
+    read_sessions = make_sessionmaker(read_only(engine))
+    metrics = ServiceMetrics(read_sessions)
 
     cache = PolicyCache()
 
@@ -197,6 +199,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.engine = engine
     app.state.sessions = sessions
+    app.state.read_sessions = read_sessions
     app.state.metrics = metrics
     app.state.head_revision = head_revision()
     app.state.policy_cache = cache
@@ -209,5 +212,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_exception_handler(NotFoundError, _not_found)
     app.add_exception_handler(ConflictError, _conflict)
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_upload_bytes)
+    # The key is checked before anything reads the body (BodyLimitMiddleware reads a
+    # chunked one).
+    app.add_middleware(ApiKeyMiddleware, router=app.router, sessions=read_sessions)
     app.add_middleware(LatencyMiddleware, metrics=metrics)  # outermost: times everything
     return app

@@ -34,6 +34,7 @@ from app.models import JOB_STATES, Report, TrainingRun
 
 __all__ = [
     "LATENCY_BUCKETS_S",
+    "ROUTE_TEMPLATE_KEY",
     "JobsCollector",
     "LatencyMiddleware",
     "ServiceMetrics",
@@ -144,12 +145,20 @@ class LatencyMiddleware:
             ).observe(time.perf_counter() - start)
 
 
+#: Scope key of a route's full path template, set by a middleware that answered for the
+#: route before the routing (:class:`app.api.auth.ApiKeyMiddleware`'s 401).
+ROUTE_TEMPLATE_KEY = "pumpsched.route_template"
+
+
 def route_template(scope: Scope) -> str:
     """The full path template of the route that answered (``/v1/policies/{policy_id}``).
 
     An included router's route knows only its own part of the path (``/policies/{…}``):
     the prefix is what the request path holds before that part, filled in.
     """
+    known = scope.get(ROUTE_TEMPLATE_KEY)
+    if isinstance(known, str):
+        return known
     route = scope.get("route")
     template = getattr(route, "path_format", None) or getattr(route, "path", None)
     if not isinstance(template, str):

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing
+import os
 import signal
 import sys
 import threading
@@ -35,6 +36,8 @@ from app.settings import Settings
 from simulator.errors import InputError
 
 if TYPE_CHECKING:  # the CLI starts without the service's heavy imports
+    import uvicorn
+
     from app.models import ApiKey
 
 __all__ = [
@@ -49,6 +52,9 @@ __all__ = [
 WORKER_STOP_SECONDS = 30.0
 #: Seconds between the checks that ``serve``'s worker processes are alive.
 WATCH_SECONDS = 1.0
+#: Seconds after ``PUMPSCHED_SHUTDOWN_SECONDS`` that ``serve`` exits even with a request
+#: stuck in a thread.
+SHUTDOWN_GRACE_SECONDS = 5.0
 
 
 def settings_from_env(**overrides: object) -> Settings:
@@ -258,6 +264,48 @@ def _exit_on_signal(signum: int, frame: FrameType | None) -> None:
     raise SystemExit(0 if signum == signal.SIGTERM else 128 + signum)
 
 
+class _DeadlineServer:
+    """uvicorn's server whose shutdown has a deadline: a request still running
+    ``shutdown_seconds`` after SIGTERM/SIGINT is cancelled by uvicorn; one stuck in a thread
+    (which nothing can cancel) would still hold the process, so ``grace`` seconds later the
+    process stops its workers and exits anyway."""
+
+    def __init__(
+        self, config: uvicorn.Config, grace: float, on_deadline: Callable[[], None]
+    ) -> None:
+        import uvicorn
+
+        outer = self
+
+        class Server(uvicorn.Server):
+            def handle_exit(self, sig: int, frame: FrameType | None) -> None:
+                super().handle_exit(sig, frame)
+                outer._arm()
+
+        self.server = Server(config)
+        self.grace = grace
+        self.on_deadline = on_deadline
+        self._timer: threading.Timer | None = None
+        self._lock = threading.Lock()
+
+    def _arm(self) -> None:
+        with self._lock:
+            if self._timer is None:
+                self._timer = threading.Timer(self.grace, self.on_deadline)
+                self._timer.daemon = True
+                self._timer.start()
+
+    def run(self) -> None:
+        """Serve until told to stop; the deadline is disarmed once the server returned."""
+        try:
+            self.server.run()
+        finally:
+            with self._lock:
+                if self._timer is not None:
+                    self._timer.cancel()
+                self._timer = threading.Timer(0, lambda: None)  # no new deadline
+
+
 def _serve(args: argparse.Namespace) -> None:
     import uvicorn
 
@@ -277,6 +325,27 @@ def _serve(args: argparse.Namespace) -> None:
     signal.signal(signal.SIGTERM, _exit_on_signal)
     signal.signal(signal.SIGINT, _exit_on_signal)
     workers = EmbeddedWorkers(settings)
+
+    def past_deadline() -> None:
+        print(
+            f"pumpsched: requests still running {settings.shutdown_seconds} s after the stop "
+            "signal: exiting without them",
+            file=sys.stderr,
+            flush=True,
+        )
+        workers.stop()
+        os._exit(0)
+
+    config = uvicorn.Config(
+        application,
+        host=settings.host,
+        port=settings.port,
+        log_level="info",
+        timeout_graceful_shutdown=settings.shutdown_seconds,
+    )
+    server = _DeadlineServer(
+        config, settings.shutdown_seconds + SHUTDOWN_GRACE_SECONDS, past_deadline
+    )
     try:
         workers.start()
         print(
@@ -286,7 +355,7 @@ def _serve(args: argparse.Namespace) -> None:
             file=sys.stderr,
             flush=True,
         )
-        uvicorn.run(application, host=settings.host, port=settings.port, log_level="info")
+        server.run()
     finally:
         workers.stop()
 

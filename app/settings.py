@@ -20,6 +20,9 @@ variable                        meaning                                      def
 ``PUMPSCHED_MAX_ATTEMPTS``      a job requeued this many times fails         3
 ``PUMPSCHED_HOST``              address ``serve`` binds                      ``127.0.0.1``
 ``PUMPSCHED_PORT``              port ``serve`` binds                         8000
+``PUMPSCHED_SHUTDOWN_SECONDS``  on SIGTERM, requests still running this long 10
+                                are cancelled; ``serve`` exits 5 s later
+                                even with one stuck
 =============================== ============================================ =================
 """
 
@@ -74,6 +77,13 @@ class Settings(BaseSettings):
     max_attempts: int = Field(default=3, ge=1, description="claims of a job before it fails")
     host: str = Field(default="127.0.0.1", description="address `serve` binds")
     port: int = Field(default=8000, ge=0, le=65535, description="port `serve` binds")
+    shutdown_seconds: int = Field(
+        default=10,
+        ge=0,
+        le=600,
+        description="on SIGTERM, requests still running this long (s) are cancelled; `serve` "
+        "exits 5 s later even if one is stuck",
+    )
     forecaster: Path | None = Field(
         default=None,
         description="demand forecaster (pumpsched forecast train) for schedules without a "

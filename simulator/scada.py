@@ -2,7 +2,8 @@
 
 A log is a CSV file (comma, semicolon or tab separated; UTF-8, a byte-order mark is
 ignored) or a Parquet file with one row per logged instant. Headers are matched
-case-insensitively after stripping white space; other columns are ignored.
+case-insensitively after stripping white space; other columns are ignored. A log of
+more than :data:`MAX_COLUMNS` columns is refused before its rows are read.
 
 ============== ====== ====================================================================
 column         unit   meaning
@@ -100,7 +101,14 @@ from simulator.hydraulics import EngineConfig, HydraulicEngine
 from simulator.network import PlantLayout, build_network
 from simulator.schedule import IMPLAUSIBLE_DEMAND_FACTOR
 
-__all__ = ["MAX_SPAN_DAYS", "PROBLEM_KINDS", "ImportConfig", "ImportReport", "import_scada"]
+__all__ = [
+    "MAX_COLUMNS",
+    "MAX_SPAN_DAYS",
+    "PROBLEM_KINDS",
+    "ImportConfig",
+    "ImportReport",
+    "import_scada",
+]
 
 #: The kinds of problem, in the order they are checked, with their singular and plural
 #: labels; :attr:`ImportReport.problem_counts` is keyed by these names.
@@ -124,6 +132,9 @@ _OFF = frozenset({"0", "0.0", "false", "off"})
 _NS = 1_000_000_000
 #: The longest span imported (days): a guard against a mistyped year filling decades.
 MAX_SPAN_DAYS = 3660
+#: The most columns a log may have: a plant log needs a handful, and reading a very wide
+#: one costs seconds per thousand columns (100,000 took minutes).
+MAX_COLUMNS = 4096
 
 
 @dataclass(frozen=True)
@@ -317,11 +328,21 @@ class _Table:
 
 
 def _separator(path: Path) -> str:
+    """The header's separator; :class:`InputError` for more than :data:`MAX_COLUMNS` fields."""
     with path.open(encoding="utf-8-sig", errors="replace") as handle:
         header = handle.readline()
     counts = {sep: header.count(sep) for sep in (",", ";", "\t")}
     best = max(counts, key=lambda sep: counts[sep])
+    _check_width(path, counts[best] + 1)
     return best if counts[best] else ","
+
+
+def _check_width(path: Path, columns: int) -> None:
+    if columns > MAX_COLUMNS:
+        raise InputError(
+            f"SCADA log {path}: {columns:,} columns in the header, at most {MAX_COLUMNS:,} "
+            "are read; keep the columns of the plant (timestamp, tank_level_m, pump, …)"
+        )
 
 
 def _read_table(path: Path) -> _Table:
@@ -331,6 +352,9 @@ def _read_table(path: Path) -> _Table:
     sep = ","
     try:
         if parquet:
+            import pyarrow.parquet as pq  # type: ignore[import-untyped]
+
+            _check_width(path, len(pq.read_schema(path).names))
             frame = pd.read_parquet(path)
             if any(name is not None for name in frame.index.names):
                 frame = frame.reset_index()  # a named index (timestamp, say) is a column
@@ -360,7 +384,8 @@ def _read_table(path: Path) -> _Table:
         detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise InputError(f"SCADA log {path}: cannot be read ({detail})") from exc
     frame.columns = [str(c).strip().lower() for c in frame.columns]
-    repeated = sorted({c for c in frame.columns if list(frame.columns).count(c) > 1})
+    seen = Counter(frame.columns)
+    repeated = sorted(name for name, times in seen.items() if times > 1)
     if repeated:
         raise InputError(f"SCADA log {path}: column(s) {', '.join(repeated)} appear twice")
     lines = np.arange(len(frame), dtype=np.int64) + (1 if parquet else 2)

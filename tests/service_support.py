@@ -28,6 +28,7 @@ from simulator.rewards import RewardConfig
 
 PG_ENV = "PUMPSCHED_TEST_DATABASE_URL"
 ACTIONS = ("NOP", "NP1", "NP2", "NP3", "NP4")
+ROLES = ("read", "operate", "admin")
 SCADA_COLUMNS = ["timestamp", "tank_level_m", "demand_m3h", "flow_m3h", "pump", "power_kw"]
 
 
@@ -146,3 +147,76 @@ def api_for(settings: Settings) -> Iterator[Api]:
     engine.dispose()
     with TestClient(create_app(settings)) as client:
         yield Api(client, settings, headers)
+
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class Served:
+    """``pumpsched serve`` (``python -m app.service_cli serve``) as a process on a fresh data
+    dir, with a key of each role (``PUMPSCHED_API_KEYS``) and ``PUMPSCHED_*`` ``env``."""
+
+    def __init__(self, data_dir: Path, log_path: Path, **env: str) -> None:
+        import os
+        import sys
+
+        self.port = free_port()
+        self.base = f"http://127.0.0.1:{self.port}"
+        self.keys = {role: f"psk_test_{role}_{secrets.token_urlsafe(24)}" for role in ROLES}
+        self.log_path = log_path
+        variables = {
+            **os.environ,
+            "PUMPSCHED_DATA_DIR": str(data_dir),
+            "PUMPSCHED_PORT": str(self.port),
+            "PUMPSCHED_WORKERS": "0",
+            "PUMPSCHED_HEARTBEAT_SECONDS": "0.2",
+            "PUMPSCHED_POLL_SECONDS": "0.2",
+            "PUMPSCHED_API_KEYS": ",".join(f"{role}:{key}" for role, key in self.keys.items()),
+        }
+        variables.pop("PUMPSCHED_DATABASE_URL", None)
+        variables.update({f"PUMPSCHED_{name.upper()}": value for name, value in env.items()})
+        self.log = log_path.open("w")
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "app.service_cli", "serve"],
+            cwd=ROOT, env=variables, stdout=self.log, stderr=subprocess.STDOUT,
+        )  # fmt: skip
+
+    def headers(self, role: str) -> dict[str, str]:
+        """The ``Authorization`` header of the key of ``role``."""
+        return {"Authorization": f"Bearer {self.keys[role]}"}
+
+    def client(self, role: str | None = "admin", timeout: float = 60.0) -> Any:
+        """An HTTP client of the service with the key of ``role`` (None: no key)."""
+        import httpx2 as httpx
+
+        headers = {} if role is None else self.headers(role)
+        return httpx.Client(base_url=self.base, headers=headers, timeout=timeout)
+
+    def wait_ready(self, timeout: float = 180.0) -> None:
+        """Wait until ``/healthz`` answers 200."""
+        import time
+
+        import httpx2 as httpx
+
+        deadline = time.monotonic() + timeout
+        with httpx.Client(base_url=self.base, timeout=5) as client:
+            while time.monotonic() < deadline:
+                assert self.process.poll() is None, f"serve exited:\n{self.output()}"
+                try:
+                    if client.get("/healthz").status_code == 200:
+                        return
+                except httpx.TransportError:
+                    pass
+                time.sleep(0.2)
+        raise AssertionError(f"serve not ready within {timeout} s:\n{self.output()}")
+
+    def output(self) -> str:
+        """The end of what the service printed."""
+        self.log.flush()
+        return self.log_path.read_text()[-4000:]
+
+    def stop(self) -> int:
+        """SIGTERM the service (kill it after 60 s); its exit code."""
+        code = stop_process(self.process)
+        self.log.close()
+        return code

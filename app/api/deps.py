@@ -1,7 +1,12 @@
 """What a route gets by dependency injection: settings, a session, metrics and the caller.
 
 Authentication: ``Authorization: Bearer <key>``. Without a key (or with an unknown or
-revoked one) a route answers 401; with a key whose role is below the route's, 403.
+revoked one) a route answers 401 — :class:`app.api.auth.ApiKeyMiddleware` checks the key
+before the body is read; with a key whose role is below the route's, 403.
+
+Sessions: :data:`SessionDep` is read-only (on SQLite a deferred transaction that never
+holds the write lock); a route that writes takes :data:`WriteSessionDep` and keeps its
+transaction short (computations run before it, or after a commit).
 """
 
 from __future__ import annotations
@@ -13,7 +18,7 @@ from fastapi import Depends, HTTPException, Query, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy.orm import Session
 
-from app import crud
+from app.api.auth import ROLE_ATTRIBUTE
 from app.metrics import ServiceMetrics
 from app.models import ApiKey
 from app.schemas import MAX_PAGE
@@ -29,6 +34,7 @@ __all__ = [
     "ReadKey",
     "SessionDep",
     "SettingsDep",
+    "WriteSessionDep",
     "get_metrics",
     "get_session",
     "get_settings",
@@ -54,13 +60,20 @@ def get_metrics(request: Request) -> ServiceMetrics:
 
 
 def get_session(request: Request) -> Iterator[Session]:
-    """A session for the request; what the route did not commit is rolled back."""
+    """A read-only session for the request (:func:`app.db.read_only`)."""
+    with request.app.state.read_sessions() as session:
+        yield session
+
+
+def get_write_session(request: Request) -> Iterator[Session]:
+    """A session that may write; what the route did not commit is rolled back."""
     with request.app.state.sessions() as session:
         yield session
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 SessionDep = Annotated[Session, Depends(get_session)]
+WriteSessionDep = Annotated[Session, Depends(get_write_session)]
 MetricsDep = Annotated[ServiceMetrics, Depends(get_metrics)]
 Limit = Annotated[int, Query(ge=1, le=MAX_PAGE, description="items per page")]
 Offset = Annotated[int, Query(ge=0, le=2**31 - 1, description="items to skip")]
@@ -68,20 +81,19 @@ _Credentials = Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
 
 
 def require(role: str) -> Callable[..., ApiKey]:
-    """A dependency that lets through callers whose key has ``role`` or a higher one."""
+    """A dependency that lets through callers whose key has ``role`` or a higher one.
 
-    def caller(request: Request, session: SessionDep, credentials: _Credentials) -> ApiKey:
-        if credentials is None:
+    The key itself was checked (401) by :class:`app.api.auth.ApiKeyMiddleware`, which
+    recognises the routes that need one by this dependency; the bearer scheme here puts
+    the key into the OpenAPI document.
+    """
+
+    def caller(request: Request, credentials: _Credentials) -> ApiKey:
+        key: ApiKey | None = getattr(request.state, "api_key", None)
+        if key is None:  # the middleware lets no keyless request through to here
             raise HTTPException(
                 status.HTTP_401_UNAUTHORIZED,
                 "missing API key: send the header 'Authorization: Bearer <key>'",
-                headers={"WWW-Authenticate": "Bearer"},
-            )
-        key = crud.find_api_key(session, credentials.credentials)
-        if key is None:
-            raise HTTPException(
-                status.HTTP_401_UNAUTHORIZED,
-                "invalid or revoked API key in the Authorization header",
                 headers={"WWW-Authenticate": "Bearer"},
             )
         if not role_allows(key.role, role):
@@ -92,6 +104,7 @@ def require(role: str) -> Callable[..., ApiKey]:
             )
         return key
 
+    setattr(caller, ROLE_ATTRIBUTE, role)
     return caller
 
 

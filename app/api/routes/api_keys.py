@@ -12,7 +12,7 @@ from typing import Annotated
 from fastapi import APIRouter, Path, Response, status
 
 from app import crud
-from app.api.deps import AdminKey, Limit, Offset, SessionDep
+from app.api.deps import AdminKey, Limit, Offset, SessionDep, WriteSessionDep
 from app.api.responses import errors
 from app.schemas import ApiKeyCreate, ApiKeyCreated, ApiKeyOut, Page
 
@@ -39,7 +39,7 @@ def list_api_keys(
     responses=errors(400, 401, 403, 413),
 )
 def create_api_key(
-    body: ApiKeyCreate, response: Response, session: SessionDep, _: AdminKey
+    body: ApiKeyCreate, response: Response, session: WriteSessionDep, _: AdminKey
 ) -> ApiKeyCreated:
     """Create a random key of ``role``; the answer holds the key in clear, the only time it
     is shown (the service keeps its SHA-256)."""
@@ -50,7 +50,7 @@ def create_api_key(
 
 
 @router.post("/{key_id}/revoke", response_model=ApiKeyOut, responses=errors(401, 403, 404, 409))
-def revoke_api_key(key_id: KeyId, session: SessionDep, _: AdminKey) -> ApiKeyOut:
+def revoke_api_key(key_id: KeyId, session: WriteSessionDep, _: AdminKey) -> ApiKeyOut:
     """Revoke a key at once: every route answers it 401 from now on.
 
     Not idempotent: revoking a revoked key is a 409 (its revocation time stays). Revoking

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, File, Form, Path, UploadFile, status
+from fastapi import APIRouter, File, Form, Path, Request, UploadFile, status
 
 from app import crud, datasets
 from app.api.deps import AdminKey, Limit, Offset, ReadKey, SessionDep, SettingsDep
@@ -27,7 +27,7 @@ _MINUTES_PER_WEEK = 7 * 24 * 60
     responses=errors(400, 401, 403, 413),
 )
 def upload_dataset(
-    session: SessionDep,
+    request: Request,
     settings: SettingsDep,
     _: AdminKey,
     file: Annotated[
@@ -67,7 +67,13 @@ def upload_dataset(
     """
     config = ImportConfig(max_gap_minutes=max_gap_minutes, max_fill_minutes=max_fill_minutes)
     row = datasets.import_upload(
-        session, settings, file.file, file.filename, name=name, repair=repair, config=config
+        request.app.state.sessions,
+        settings,
+        file.file,
+        file.filename,
+        name=name,
+        repair=repair,
+        config=config,
     )
     return DataSetOut.of(row)
 

@@ -8,7 +8,15 @@ from fastapi import APIRouter, Path, Query, Response, status
 from fastapi.responses import HTMLResponse
 
 from app import crud, report_jobs
-from app.api.deps import AdminKey, Limit, Offset, ReadKey, SessionDep, SettingsDep
+from app.api.deps import (
+    AdminKey,
+    Limit,
+    Offset,
+    ReadKey,
+    SessionDep,
+    SettingsDep,
+    WriteSessionDep,
+)
 from app.api.responses import errors
 from app.errors import ConflictError
 from app.schemas import JobState, Page
@@ -41,7 +49,7 @@ def _json_errors(*codes: int) -> dict[int | str, dict[str, Any]]:
     responses=errors(400, 401, 403, 413),
 )
 def create_report(
-    body: ReportCreate, response: Response, session: SessionDep, settings: SettingsDep,
+    body: ReportCreate, response: Response, session: WriteSessionDep, settings: SettingsDep,
     _: AdminKey,
 ) -> ReportOut:  # fmt: skip
     """Queue a report; a worker evaluates each policy (and the optimum) on the period and
@@ -96,7 +104,7 @@ def get_report_html(
     response_model=ReportOut,
     responses=errors(401, 403, 404, 409),
 )
-def cancel_report(report_id: ReportId, session: SessionDep, _: AdminKey) -> ReportOut:
+def cancel_report(report_id: ReportId, session: WriteSessionDep, _: AdminKey) -> ReportOut:
     """Cancel a report: a queued one at once, a running one after its current policy."""
     row = crud.cancel_job(session, "report", report_id)
     session.commit()

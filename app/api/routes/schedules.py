@@ -12,7 +12,15 @@ from typing import Annotated
 from fastapi import APIRouter, Path, Request, Response, status
 
 from app import crud, plans
-from app.api.deps import Limit, Offset, OperateKey, ReadKey, SessionDep, SettingsDep
+from app.api.deps import (
+    Limit,
+    Offset,
+    OperateKey,
+    ReadKey,
+    SessionDep,
+    SettingsDep,
+    WriteSessionDep,
+)
 from app.api.responses import errors
 from app.schemas import Page
 from app.schemas_planning import ScheduleCreate, ScheduleOut
@@ -34,7 +42,7 @@ def create_schedule(
     body: ScheduleCreate,
     request: Request,
     response: Response,
-    session: SessionDep,
+    session: WriteSessionDep,
     settings: SettingsDep,
     _: OperateKey,
 ) -> ScheduleOut:

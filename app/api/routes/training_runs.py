@@ -7,7 +7,15 @@ from typing import Annotated
 from fastapi import APIRouter, Path, Query, Response, status
 
 from app import crud, runs
-from app.api.deps import AdminKey, Limit, Offset, ReadKey, SessionDep, SettingsDep
+from app.api.deps import (
+    AdminKey,
+    Limit,
+    Offset,
+    ReadKey,
+    SessionDep,
+    SettingsDep,
+    WriteSessionDep,
+)
 from app.api.responses import errors
 from app.schemas import JobState, Page, TrainingRunCreate, TrainingRunOut
 
@@ -27,7 +35,7 @@ RunId = Annotated[str, Path(min_length=1, max_length=64)]
 def create_training_run(
     body: TrainingRunCreate,
     response: Response,
-    session: SessionDep,
+    session: WriteSessionDep,
     settings: SettingsDep,
     _: AdminKey,
 ) -> TrainingRunOut:
@@ -63,7 +71,7 @@ def get_training_run(run_id: RunId, session: SessionDep, _: ReadKey) -> Training
     response_model=TrainingRunOut,
     responses=errors(401, 403, 404, 409),
 )
-def cancel_training_run(run_id: RunId, session: SessionDep, _: AdminKey) -> TrainingRunOut:
+def cancel_training_run(run_id: RunId, session: WriteSessionDep, _: AdminKey) -> TrainingRunOut:
     """Cancel a run: a queued one at once, a running one within seconds (its worker stops)."""
     run = crud.cancel_training_run(session, run_id)
     session.commit()
