@@ -1,7 +1,10 @@
 """What ``/v1/recommendations``, ``/v1/schedules`` and ``/v1/reports`` read and answer.
 
 Units are SI and in the field names: levels in m above the tank bottom, demand in m³/h,
-energy in kWh, times naive plant standard time (ISO 8601 without an offset). Every bound
+energy in kWh, times plant standard time: :data:`PLANT_TIME_ZONE`, UTC+01:00 all year (no
+daylight saving time, the time of the SCADA logs). A time given with an offset (``Z``,
+``+02:00``) is converted to plant standard time; a naive one is plant standard time
+already. Answers give naive plant standard time. Every bound
 is a validation rule, so a bad value is a 422 whose ``loc`` names the field, never a 500:
 levels within the tank's range, demand finite in [0, 20,000] m³/h, pump names of the
 plant, horizons in (0, 48] h.
@@ -9,7 +12,7 @@ plant, horizons in (0, 48] h.
 
 from __future__ import annotations
 
-from datetime import datetime
+from datetime import datetime, timedelta, timezone
 from typing import Annotated, Any, Literal
 
 from pydantic import (
@@ -26,6 +29,7 @@ from app.schemas import JobState, ProgressOut
 from policies.planning import MAX_DEMAND_M3H, MAX_HISTORY_STEPS, MAX_HORIZON_HOURS
 from simulator.errors import InputError
 from simulator.network import NOP, NetworkConfig, TankConfig
+from simulator.scada import ImportConfig
 from simulator.tariff import Tariff
 
 __all__ = [
@@ -55,6 +59,13 @@ MAX_FORECAST_VALUES = round(MAX_HORIZON_HOURS * 60)
 MAX_REPORT_POLICIES = 20
 _EARLIEST = datetime(1970, 1, 1)
 _LATEST = datetime(2200, 1, 1)
+#: The plant's standard time: the SCADA logs' UTC offset, all year (no daylight saving).
+PLANT_TIME_ZONE = timezone(timedelta(hours=ImportConfig().utc_offset_hours), "plant")
+#: How the API's time fields are described in the OpenAPI document.
+PLANT_TIME_RULE = (
+    "ISO 8601; naive: plant standard time (UTC+01:00, no daylight saving); with an offset "
+    "(Z, +02:00): converted to plant standard time"
+)
 
 
 def _pump(value: str) -> str:
@@ -63,14 +74,27 @@ def _pump(value: str) -> str:
     return value
 
 
-def _plant_time(value: datetime) -> datetime:
-    if value.tzinfo is not None:
-        raise ValueError(
-            "give naive plant standard time, without an offset or Z (e.g. 2024-06-01T10:00)"
-        )
+def to_plant_time(value: datetime) -> datetime:
+    """``value`` as naive plant standard time: converted from its offset, if it has one.
+
+    Raises
+    ------
+    ValueError
+        A time outside 1970–2199 (plant time).
+    """
+    if value.tzinfo is not None and value.utcoffset() is not None:
+        try:
+            value = value.astimezone(PLANT_TIME_ZONE).replace(tzinfo=None)
+        except (OverflowError, ValueError):
+            raise ValueError("give a date from 1970 to 2199") from None
+    value = value.replace(tzinfo=None)
     if not _EARLIEST <= value < _LATEST:
         raise ValueError("give a date from 1970 to 2199")
     return value
+
+
+def _plant_time(value: datetime) -> datetime:
+    return to_plant_time(value)
 
 
 PumpName = Annotated[str, AfterValidator(_pump), Field(json_schema_extra={"enum": list(ACTIONS)})]
@@ -213,7 +237,7 @@ class RecommendationCreate(_PlantIn):
     """``POST /v1/recommendations``: the plant now."""
 
     timestamp: PlantTime = Field(
-        description="now, plant standard time (floored to the minute)",
+        description=f"now (floored to the minute); {PLANT_TIME_RULE}",
         examples=["2024-06-01T10:00:00"],
     )
     tank_level_m: LevelM = Field(description="tank level now (m)", examples=[5.2])
@@ -232,7 +256,7 @@ class ScheduleCreate(_PlantIn, _TariffIn):
     """``POST /v1/schedules``: a plan from a start state over a horizon."""
 
     start: PlantTime = Field(
-        description="start, plant standard time (floored to the minute)",
+        description=f"start (floored to the minute); {PLANT_TIME_RULE}",
         examples=["2024-06-01T00:00:00"],
     )
     initial_level_m: LevelM = Field(description="tank level at the start (m)", examples=[5.0])

@@ -227,7 +227,7 @@ BAD_NOW = [
      "history.tank_level_m has 2 values for 1 steps"),
     ({"history": {"pumps": ["NP2"]}, "running_pump": "NOP"}, ("body", "running_pump"),
      "must agree"),
-    ({"timestamp": "2024-07-15T18:00:00+02:00"}, ("body", "timestamp"), "naive plant"),
+    ({"timestamp": "1970-01-01T00:30:00+02:00"}, ("body", "timestamp"), "from 1970 to 2199"),
     ({"timestamp": "yesterday"}, ("body", "timestamp"), "valid datetime"),
     ({"policy": "nope"}, ("body", "policy"), "policy 'nope': no such policy"),
     ({"policy": "recorded"}, ("body", "policy"), "no such policy"),
@@ -235,6 +235,24 @@ BAD_NOW = [
     ({"nearest": 26}, ("body", "nearest"), "less than or equal to 25"),
     ({"extra": 1}, ("body", "extra"), "Extra inputs are not permitted"),
 ]  # fmt: skip
+
+
+def test_times_with_an_offset_are_converted_to_plant_time(api):
+    naive = api.post("/v1/recommendations", "operate", json={**NOW, "policy": "operator"})
+    assert naive.status_code == 200, naive.text
+    for moment in ("2024-07-15T17:00:00Z", "2024-07-15T19:00:00+02:00", "2024-07-15T12:00-05:00"):
+        given = api.post(
+            "/v1/recommendations",
+            "operate",
+            json={**NOW, "policy": "operator", "timestamp": moment},
+        )
+        assert given.status_code == 200, given.text
+        assert given.json()["time"] == naive.json()["time"] == "2024-07-15T18:00:00"
+    plan = {**PLAN, "horizon_hours": 1, "policy": "operator"}
+    utc = api.post("/v1/schedules", "operate", json={**plan, "start": "2024-05-31T23:00:00Z"})
+    assert utc.status_code == 201, utc.text
+    assert utc.json()["start"] == "2024-06-01T00:00:00"
+    assert utc.json()["request"]["start"] == "2024-06-01T00:00:00"
 
 
 @pytest.mark.parametrize(("change", "loc", "message"), BAD_NOW)

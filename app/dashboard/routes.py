@@ -29,6 +29,7 @@ from pydantic import BaseModel, Field
 
 from app.api.deps import require
 from app.models import ApiKey
+from app.schemas_planning import to_plant_time
 from policies.planning import MAX_HORIZON_HOURS, expected_demand_m3h
 from simulator.hydraulics import EngineConfig
 
@@ -100,19 +101,15 @@ class ExpectedDemandOut(BaseModel):
 
 
 def _plant_time(value: datetime) -> datetime:
-    if value.tzinfo is not None:
+    """``value`` in plant standard time (an offset converted), floored to the minute."""
+    try:
+        plant = to_plant_time(value)
+    except ValueError as exc:
         raise HTTPException(
             status.HTTP_422_UNPROCESSABLE_CONTENT,
-            [{"type": "value_error", "loc": ["query", "start"],
-              "msg": "give naive plant standard time, without an offset or Z"}],
-        )  # fmt: skip
-    if not _EARLIEST <= value < _LATEST:
-        raise HTTPException(
-            status.HTTP_422_UNPROCESSABLE_CONTENT,
-            [{"type": "value_error", "loc": ["query", "start"],
-              "msg": "give a date from 1970 to 2199"}],
-        )  # fmt: skip
-    return value.replace(second=0, microsecond=0)
+            [{"type": "value_error", "loc": ["query", "start"], "msg": str(exc)}],
+        ) from None  # fmt: skip
+    return plant.replace(second=0, microsecond=0)
 
 
 @router.get("/dashboard/expected-demand", response_model=ExpectedDemandOut)
