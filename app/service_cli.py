@@ -211,7 +211,7 @@ class EmbeddedWorkers:
 
         process = self._context.Process(
             target=run_worker_process,
-            args=(self.settings.model_dump(mode="json"),),
+            args=(self.settings.model_dump(mode="json"), os.getpid()),
             name=f"pumpsched-worker-{number}",
         )
         process.start()

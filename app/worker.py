@@ -23,10 +23,16 @@ A requeued run resumes with ``resume=True`` from its run directory's ``checkpoin
 afresh in an emptied directory. On success, ``policy.pt`` becomes a policy row with its
 provenance and hash. A worker told to stop (SIGTERM, SIGINT) puts its run back in the
 queue for another worker.
+
+An embedded worker (``serve``) dies with the server: on Linux the kernel sends it SIGTERM
+when its parent process ends (``prctl(PR_SET_PDEATHSIG)``), and a watchdog thread stops
+it when the server's process is gone (it exits at most :data:`ORPHAN_EXIT_SECONDS` later,
+released job or not), so that no orphan claims jobs beside a restarted server's workers.
 """
 
 from __future__ import annotations
 
+import ctypes
 import json
 import logging
 import os
@@ -59,11 +65,13 @@ from simulator.dataset import MANIFEST_FILE
 from simulator.errors import InputError
 
 __all__ = [
+    "ORPHAN_EXIT_SECONDS",
     "REPORT_THREADS",
     "CancelRequestedError",
     "JobLostError",
     "Worker",
     "WorkerStoppingError",
+    "die_with_parent",
     "install_stop_signals",
     "run_worker_process",
 ]
@@ -73,6 +81,11 @@ __all__ = [
 #: wide, and one thread ran them 3-6 times faster than two on a busy 2-core machine
 #: (2 shielded days: 7.7 s against 26 s; 30 days: 4.9 s against 31 s). Restored after.
 REPORT_THREADS = 1
+#: Seconds an embedded worker whose server died gets to release its job before it exits.
+ORPHAN_EXIT_SECONDS = 5.0
+#: Seconds between the watchdog's looks at the server's process.
+_WATCH_PARENT_SECONDS = 0.5
+_PR_SET_PDEATHSIG = 1
 
 
 class CancelRequestedError(Exception):
@@ -524,11 +537,65 @@ def install_stop_signals(stop: threading.Event) -> None:
     signal.signal(signal.SIGINT, handler)
 
 
-def run_worker_process(settings_data: dict[str, Any]) -> None:
-    """Entry point of an embedded worker process (``serve``): work until signalled."""
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` exists and is not a zombie."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return True  # no /proc: trust the signal
+    return stat.rsplit(")", 1)[-1].split()[0] not in ("Z", "X")
+
+
+def _watch_parent(server_pid: int, parent_pid: int, stop: threading.Event) -> None:
+    while True:
+        if os.getppid() != parent_pid or not _alive(server_pid):
+            break
+        threading.Event().wait(_WATCH_PARENT_SECONDS)
+    print(
+        f"pumpsched worker (pid {os.getpid()}): the server (pid {server_pid}) is gone; stopping",
+        file=sys.stderr,
+        flush=True,
+    )
+    stop.set()
+    threading.Event().wait(ORPHAN_EXIT_SECONDS)
+    os._exit(1)  # the job was not released in time: its heartbeat goes stale
+
+
+def die_with_parent(server_pid: int, stop: threading.Event) -> None:
+    """Stop this process when its parent or the server ``server_pid`` ends.
+
+    On Linux the kernel sends SIGTERM when the parent (the fork server of ``serve``, which
+    ends with it) dies (``prctl(PR_SET_PDEATHSIG)``, through ctypes); everywhere a daemon
+    thread watches the parent and the server and sets ``stop`` when either is gone, then
+    ends the process :data:`ORPHAN_EXIT_SECONDS` later if it still runs.
+    """
+    parent = os.getppid()
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+        except (OSError, AttributeError):  # no prctl: the watchdog alone
+            pass
+    watchdog = threading.Thread(
+        target=_watch_parent, args=(server_pid, parent, stop), name="parent-watch", daemon=True
+    )
+    watchdog.start()
+
+
+def run_worker_process(settings_data: dict[str, Any], server_pid: int | None = None) -> None:
+    """Entry point of an embedded worker process (``serve``): work until signalled, or
+    until the server ``server_pid`` is gone (:func:`die_with_parent`)."""
     settings = Settings(**settings_data)
     stop = threading.Event()
     install_stop_signals(stop)
+    if server_pid is not None:
+        die_with_parent(server_pid, stop)
     worker = Worker(settings, stop=stop)
     print(f"pumpsched worker {worker.id}: started (pid {os.getpid()})", file=sys.stderr)
     worker.run()

@@ -9,6 +9,8 @@ deadline around it.
 
 from __future__ import annotations
 
+import os
+import signal
 import socket
 import threading
 import time
@@ -114,3 +116,43 @@ def test_a_stop_signal_does_not_wait_for_a_stuck_request(tmp_path: Path) -> None
         stuck.close()
     finally:
         service.stop()
+
+
+def _gone(pid: int) -> bool:
+    """Whether process ``pid`` ended (a zombie nobody reaped counts as ended)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return True
+    return stat.rsplit(")", 1)[-1].split()[0] in ("Z", "X")
+
+
+def test_the_workers_die_with_a_killed_server(tmp_path: Path) -> None:
+    service = Served(tmp_path / "data", tmp_path / "serve.log", workers="2")
+    try:
+        service.wait_ready()
+        deadline = time.monotonic() + 120
+        pids: list[int] = []
+        while len(pids) < 2 and time.monotonic() < deadline:
+            pids = [
+                int(line.rsplit("(pid ", 1)[1].rstrip(")"))
+                for line in service.output().splitlines()
+                if line.startswith("pumpsched worker ") and ": started (pid " in line
+            ]
+            time.sleep(0.2)
+        assert len(pids) == 2, service.output()
+        assert not any(_gone(pid) for pid in pids)
+        service.process.kill()  # SIGKILL: the server alone, no chance to stop its workers
+        service.process.wait()
+        killed = time.monotonic()
+        while not all(_gone(pid) for pid in pids) and time.monotonic() < killed + 60:
+            time.sleep(0.1)
+        took = time.monotonic() - killed
+        alive = [pid for pid in pids if not _gone(pid)]
+        assert not alive, f"workers {alive} still run 60 s after the server's SIGKILL"
+        assert took < 10.0, f"the workers took {took:.1f} s to end"
+    finally:
+        service.stop()
+        for pid in pids if "pids" in locals() else []:
+            if not _gone(pid):
+                os.kill(pid, signal.SIGKILL)
