@@ -27,6 +27,7 @@ from simulator.constraints import (
     pumps_on_from_names,
 )
 from simulator.dataset import SPLITS, Dataset, read_dataset
+from simulator.env import complete_day_starts, missing_days_message
 from simulator.errors import HydraulicError, InputError
 from simulator.files import json_safe, write_atomically
 from simulator.generate import GenerateConfig, generate_dataset
@@ -343,7 +344,17 @@ def _eval_setup(args: argparse.Namespace) -> tuple[Dataset, Any, range | None]:
         raise InputError(f"--days {args.days}: give at least 1 (or leave it out: every day)")
     config = EvalConfig(split=None if args.period == "all" else args.period,
                         tariff=_tariff(args.tariff))  # fmt: skip
-    return read_dataset(args.data), config, None if args.days is None else range(args.days)
+    dataset = read_dataset(args.data)
+    problem = config.env.problem
+    available = len(complete_day_starts(dataset.frame, config.split, problem))
+    if not available:  # said before any policy is loaded or played
+        raise InputError(missing_days_message(dataset.frame, config.split, problem))
+    if args.days is not None and args.days > available:
+        raise InputError(
+            f"--days {args.days}: the {args.period} period of {args.data} has {available} "
+            "complete days"
+        )
+    return dataset, config, None if args.days is None else range(args.days)
 
 
 _EVAL_COLUMNS = (
@@ -606,9 +617,19 @@ def _levels(text: str) -> list[float]:
         ) from None
 
 
+class StrictParser(argparse.ArgumentParser):
+    """An argument parser without prefix matching of long options: ``--year 1`` is an
+    unknown option, not ``--years 1``. Its sub-commands' parsers are of the same class
+    (``add_subparsers`` makes them of the parent's type)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:  # noqa: ANN401 - argparse's own
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every command (also used to test ``--help``)."""
-    parser = argparse.ArgumentParser(
+    parser = StrictParser(
         prog="pumpsched",
         description="Pump scheduling for a water works: simulate, learn, recommend.",
     )
@@ -903,7 +924,7 @@ def build_parser() -> argparse.ArgumentParser:
         description=(
             "Each day of the period is an episode from its recorded 00:00 level with its "
             "recorded demand; energy is corrected for the water left in the tank and "
-            "compared with the operators' logged energy (../shared/design/evaluation.md)."
+            "compared with the operators' logged energy (docs/evaluation.md)."
         ),
     )
     _evaluation_arguments(ev)

@@ -107,7 +107,7 @@ from policies.simil import (
 )
 from simulator.dataset import Dataset, read_dataset
 from simulator.decisions import DecisionConfig
-from simulator.env import DayEpisodes, EnvConfig
+from simulator.env import DayEpisodes, EnvConfig, missing_days_message, split_day_counts
 from simulator.errors import InputError
 from simulator.files import write_atomically
 from simulator.objective import ObjectiveConfig, is_objective
@@ -791,6 +791,25 @@ def _setup(
     return _Setup(transitions, learner)
 
 
+def _check_days(dataset: Dataset, config: TrainConfig) -> None:
+    """Refuse, before any work, a run whose training or evaluation days are missing: the
+    learner trains on the train split and its summary plays the first ``eval_days`` days
+    of the eval split."""
+    problem = ProblemConfig()
+    counts = split_day_counts(dataset.frame, problem)
+    if not counts["train"]:
+        raise InputError(missing_days_message(dataset.frame, "train", problem))
+    if config.eval_days and not counts["eval"]:
+        raise InputError(
+            f"{missing_days_message(dataset.frame, 'eval', problem)}; train on it with "
+            "--eval-days 0 (no evaluation days in the run's summary)"
+        )
+    if config.eval_days > counts["eval"]:
+        raise InputError(
+            f"--eval-days {config.eval_days}: the eval split has {counts['eval']} complete days"
+        )
+
+
 def train(
     data_dir: str | Path,
     out_dir: str | Path,
@@ -810,6 +829,7 @@ def train(
     run, which keeps its last checkpoint.
     """
     dataset = read_dataset(data_dir)
+    _check_days(dataset, config)
     out = Path(out_dir)
     run = json.loads(json.dumps({"config": asdict(config), "dataset_sha256": dataset.sha256}))
     checkpoint_path = out / CHECKPOINT

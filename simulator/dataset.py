@@ -56,6 +56,7 @@ __all__ = [
     "SPLITS",
     "Dataset",
     "action_indices",
+    "check_output_directory",
     "read_dataset",
     "split_by_year",
     "validate_frame",
@@ -197,6 +198,24 @@ def _summary(frame: pd.DataFrame) -> dict[str, Any]:
     }
 
 
+def check_output_directory(directory: str | Path, overwrite: bool = False) -> Path:
+    """``directory`` as a place a data set may be written: absent, empty, or (with
+    ``overwrite``) an earlier data set; else :class:`InputError`. Called before the work
+    that makes the set, so that a bad ``--out`` is said at once."""
+    target = Path(directory)
+    if target.exists() and not target.is_dir():
+        raise InputError(f"output {target} exists and is not a directory")
+    if target.is_dir() and any(target.iterdir()):
+        if not overwrite:
+            raise InputError(f"output directory {target} is not empty (use --overwrite)")
+        if not (target / MANIFEST_FILE).is_file():
+            raise InputError(
+                f"output directory {target} holds files that are not a data set: "
+                "refusing to replace it"
+            )
+    return target
+
+
 def write_dataset(
     directory: str | Path,
     frame: pd.DataFrame,
@@ -213,17 +232,7 @@ def write_dataset(
     An existing data set in ``directory`` is replaced only with ``overwrite``.
     """
     validate_frame(frame, actions, max_level_m, step_seconds)
-    target = Path(directory)
-    if target.exists() and not target.is_dir():
-        raise InputError(f"output {target} exists and is not a directory")
-    if target.is_dir() and any(target.iterdir()):
-        if not overwrite:
-            raise InputError(f"output directory {target} is not empty (use --overwrite)")
-        if not (target / MANIFEST_FILE).is_file():
-            raise InputError(
-                f"output directory {target} holds files that are not a data set: "
-                "refusing to replace it"
-            )
+    target = check_output_directory(directory, overwrite)
     target.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{target.name}-", dir=target.parent))
     staging.chmod(0o755)  # mkdtemp makes it private; a data set is for every user

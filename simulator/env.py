@@ -42,6 +42,9 @@ __all__ = [
     "EnvConfig",
     "PumpSchedulingEnv",
     "PumpSchedulingVectorEnv",
+    "complete_day_starts",
+    "missing_days_message",
+    "split_day_counts",
 ]
 
 ENV_ID = "pumpsched/PumpScheduling-v0"
@@ -77,6 +80,45 @@ class EnvConfig:
 DataSource = Dataset | pd.DataFrame | str | Path | None
 
 
+def complete_day_starts(
+    frame: pd.DataFrame, split: str | None, config: ProblemConfig
+) -> list[int]:
+    """Row indices of the 00:00 rows that begin a complete operating day of ``split``
+    (``None``: any split): ``config.episode_steps`` rows, one step apart, to 23:59."""
+    if split is not None and split not in SPLITS:
+        raise InputError(f"unknown split {split!r}: expected one of {', '.join(SPLITS)}")
+    times = pd.DatetimeIndex(frame["timestamp"])
+    per_day = config.episode_steps
+    starts = np.flatnonzero(times == times.normalize())
+    last = pd.Timedelta(seconds=86_400 - config.step_seconds)
+    splits = frame["split"].to_numpy()
+    return [
+        k
+        for k in starts.tolist()
+        if k + per_day <= len(times)
+        and times[k + per_day - 1] == times[k] + last
+        and (split is None or splits[k] == split)
+    ]
+
+
+def split_day_counts(frame: pd.DataFrame, config: ProblemConfig) -> dict[str, int]:
+    """Complete operating days per split, e.g. ``{"train": 365, "eval": 366, "test": 0}``."""
+    return {name: len(complete_day_starts(frame, name, config)) for name in SPLITS}
+
+
+def missing_days_message(frame: pd.DataFrame, split: str | None, config: ProblemConfig) -> str:
+    """Why ``split`` has no complete day, with the splits the data set does have."""
+    where = f"split {split!r}" if split is not None else "the data"
+    counts = split_day_counts(frame, config)
+    have = " · ".join(f"{name} {n}" for name, n in counts.items())
+    text = f"no complete operating day of {config.episode_steps} steps in {where}"
+    return (
+        f"{text}. A data set's splits are its years from its first day: the 1st is train, "
+        f"the 2nd eval, the 3rd and later test; this one has complete days {have}"
+        + (f": it needs {SPLITS.index(split) + 1} years or more" if split in SPLITS else "")
+    )
+
+
 class DayEpisodes:
     """The complete operating days of a data set, as episodes.
 
@@ -91,23 +133,10 @@ class DayEpisodes:
     """
 
     def __init__(self, frame: pd.DataFrame, split: str | None, config: ProblemConfig) -> None:
-        if split is not None and split not in SPLITS:
-            raise InputError(f"unknown split {split!r}: expected one of {', '.join(SPLITS)}")
-        times = pd.DatetimeIndex(frame["timestamp"])
-        per_day = config.episode_steps
-        midnight = times.normalize()
-        starts = np.flatnonzero(times == midnight)
-        complete = [
-            k
-            for k in starts.tolist()
-            if k + per_day <= len(times)
-            and times[k + per_day - 1]
-            == times[k] + pd.Timedelta(seconds=86_400 - config.step_seconds)
-            and (split is None or frame["split"].iloc[k] == split)
-        ]
+        complete = complete_day_starts(frame, split, config)
         if not complete:
-            where = f"split {split!r}" if split is not None else "the data"
-            raise InputError(f"no complete operating day of {per_day} steps in {where}")
+            raise InputError(missing_days_message(frame, split, config))
+        times = pd.DatetimeIndex(frame["timestamp"])
         self.config = config
         self.split = split
         self.starts = np.asarray(complete, dtype=np.int64)

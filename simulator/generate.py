@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from simulator.dataset import Dataset, split_by_year, write_dataset
+from simulator.dataset import Dataset, check_output_directory, split_by_year, write_dataset
 from simulator.demand import DemandConfig, default_demand_m3h, generate_demand
 from simulator.errors import InputError
 from simulator.hydraulics import EngineConfig, HydraulicEngine
@@ -219,7 +219,10 @@ def generate_dataset(
     overwrite: bool = False,
     progress: Callable[[int], object] | None = None,
 ) -> Dataset:
-    """Generate the operation log of ``config`` and write it as a data set in ``out_dir``."""
+    """Generate the operation log of ``config`` and write it as a data set in ``out_dir``
+    (checked first: a directory that may not be written is refused before any day is
+    generated)."""
+    check_output_directory(out_dir, overwrite)
     t0 = time.perf_counter()
     frame = generate_operation(config, progress)
     seconds = time.perf_counter() - t0
