@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: run demo test lint typecheck bench bench-d3rlpy install clean docker-base docker
+.PHONY: run demo test lint typecheck docs bench bench-d3rlpy install clean docker-base docker
 
 install: $(STAMP)
 
@@ -32,8 +32,15 @@ lint: $(STAMP)
 typecheck: $(STAMP)
 	$(BIN)/mypy
 
+# The documentation site (mkdocs.yml, docs/) into build/site; --strict: a broken link, a
+# missing anchor or a page left out of the nav fails (no --quiet: it hides the warnings that
+# --strict counts). Offline: docs/hooks.py renders the API page from the app's OpenAPI.
+DOCS_SITE ?= build/site
+docs: $(STAMP)
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir $(DOCS_SITE)
+
 # The browser tests (tests/test_dashboard.py) drive Debian's chromium: installed here if missing.
-test: lint typecheck
+test: lint typecheck docs
 	@test -x /usr/bin/chromium || if [ "$$(id -u)" = 0 ]; then \
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; \
 	else echo "make test: /usr/bin/chromium is missing, so the browser tests are skipped;" \
