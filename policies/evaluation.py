@@ -2,7 +2,7 @@
 
 Every chosen day of a split is an episode from its recorded 00:00 level with its recorded
 demand, all stepped in lockstep (one batched policy call per minute), and the figures are
-compared with what the operators did on those days (``../shared/design/evaluation.md``).
+compared with what the operators did on those days (the protocol: ``docs/evaluation.md``).
 
 :func:`evaluate` is the full protocol: per day and in total, raw and stored-water-corrected
 energy, kWh per m³, the difference from the record, action shares, starts of each pump,
