@@ -20,7 +20,7 @@ from app.errors import ConflictError, NotFoundError
 from app.jobs import JobModel, append_log
 from app.models import ApiKey, Base, DataSet, Policy, Report, Schedule, TrainingRun
 from app.schemas import RUN_FIELDS
-from app.security import SHOWN_CHARACTERS, hash_key, new_key
+from app.security import SHOWN_CHARACTERS, hash_key, legacy_hash, new_key
 from policies.training import TrainConfig
 
 __all__ = [
@@ -43,7 +43,9 @@ __all__ = [
     "list_reports",
     "list_schedules",
     "list_training_runs",
+    "needs_rehash",
     "new_id",
+    "rehash_api_key",
     "revoke_api_key",
 ]
 
@@ -78,10 +80,14 @@ def _get(session: Session, model: type[M], ident: str, what: str) -> M:
 
 
 # --------------------------------------------------------------------------- API keys
-def add_api_key(session: Session, role: str, key: str, name: str = "") -> ApiKey | None:
-    """Store ``key`` (hashed) with ``role``; ``None`` when that key is stored already."""
-    digest = hash_key(key)
-    if session.scalar(select(ApiKey.id).where(ApiKey.key_hash == digest)) is not None:
+def add_api_key(
+    session: Session, role: str, key: str, name: str = "", *, secret: bytes
+) -> ApiKey | None:
+    """Store ``key`` (its HMAC under ``secret``) with ``role``; ``None`` when that key is
+    stored already (under either hash)."""
+    digest = hash_key(key, secret)
+    known = ApiKey.key_hash.in_([digest, legacy_hash(key)])
+    if session.scalar(select(ApiKey.id).where(known)) is not None:
         return None
     row = ApiKey(name=name, role=role, key_hash=digest, shown=key[:SHOWN_CHARACTERS])
     session.add(row)
@@ -89,18 +95,38 @@ def add_api_key(session: Session, role: str, key: str, name: str = "") -> ApiKey
     return row
 
 
-def create_api_key(session: Session, role: str, name: str = "") -> tuple[ApiKey, str]:
+def create_api_key(
+    session: Session, role: str, name: str = "", *, secret: bytes
+) -> tuple[ApiKey, str]:
     """A new random key of ``role``: its row and the key itself (shown once, never stored)."""
     key = new_key()
-    row = add_api_key(session, role, key, name)
+    row = add_api_key(session, role, key, name, secret=secret)
     assert row is not None  # 256 random bits do not collide
     return row, key
 
 
-def find_api_key(session: Session, key: str) -> ApiKey | None:
-    """The active (not revoked) row of ``key``."""
+def find_api_key(session: Session, key: str, secret: bytes) -> ApiKey | None:
+    """The active (not revoked) row of ``key``: stored under its HMAC, or under the bare
+    SHA-256 of earlier versions (:func:`needs_rehash` tells; :func:`rehash_api_key`
+    re-hashes it)."""
+    digests = [hash_key(key, secret), legacy_hash(key)]
     return session.scalar(
-        select(ApiKey).where(ApiKey.key_hash == hash_key(key), ApiKey.revoked_at.is_(None))
+        select(ApiKey).where(ApiKey.key_hash.in_(digests), ApiKey.revoked_at.is_(None))
+    )
+
+
+def needs_rehash(row: ApiKey, key: str) -> bool:
+    """Whether ``row`` keeps ``key`` under the bare SHA-256 of earlier versions."""
+    return row.key_hash == legacy_hash(key)
+
+
+def rehash_api_key(session: Session, ident: int, key: str, secret: bytes) -> None:
+    """Store key ``ident`` (whose clear text is ``key``) under its HMAC instead of its bare
+    SHA-256; nothing happens when it is stored so already."""
+    session.execute(
+        update(ApiKey)
+        .where(ApiKey.id == ident, ApiKey.key_hash == legacy_hash(key))
+        .values(key_hash=hash_key(key, secret))
     )
 
 

@@ -14,8 +14,12 @@ The functions take the caller's session and leave the commit to it.
 
 from __future__ import annotations
 
+import re
+import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime, timedelta
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy import func, literal, select, update
@@ -32,6 +36,7 @@ __all__ = [
     "beat",
     "claim_next",
     "finish",
+    "path_redactor",
     "release",
     "requeue_stale",
 ]
@@ -41,6 +46,34 @@ LOG_LINES = 200
 #: The tables that are jobs.
 JobModel = type[TrainingRun] | type[Report]
 _NO_SYNC = {"synchronize_session": False}
+
+
+def path_redactor(data_dir: Path) -> Callable[[str], str]:
+    """A function that takes the server's absolute paths out of a job's log line or error
+    (a read key sees both): the data dir becomes ``DATA_DIR``, the project's and Python's
+    installation folders (in tracebacks) go, and any other absolute path keeps only its
+    last part."""
+    import app as package
+
+    prefixes = {str(data_dir.resolve()): "DATA_DIR", str(data_dir.absolute()): "DATA_DIR"}
+    for folder in (
+        Path(package.__file__).resolve().parents[1],
+        *(Path(p) for p in {sys.prefix, sys.base_prefix, sys.exec_prefix}),
+    ):
+        prefixes.setdefault(str(folder), "")
+    ordered = sorted(prefixes.items(), key=lambda item: -len(item[0]))
+    known = re.compile("|".join(re.escape(prefix) + r"(?=/|\b)" for prefix, _ in ordered))
+    names = dict(ordered)
+
+    def redact(text: str) -> str:
+        text = known.sub(lambda m: names[m.group(0)] or ".", text)
+        return _ABSOLUTE.sub(lambda m: f"…/{m.group(2)}", text)
+
+    return redact
+
+
+#: An absolute POSIX path of at least two parts (not an API path like /v1/datasets).
+_ABSOLUTE = re.compile(r"(?<![\w.:/~-])(/(?!v1/|dashboard/)(?:[^\s/'\"():,;]+/)+)([^\s/'\"():,;]*)")
 
 
 def append_log(log: str, *lines: str, now: datetime | None = None) -> str:

@@ -214,6 +214,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_upload_bytes)
     # The key is checked before anything reads the body (BodyLimitMiddleware reads a
     # chunked one).
-    app.add_middleware(ApiKeyMiddleware, router=app.router, sessions=read_sessions)
+    app.add_middleware(
+        ApiKeyMiddleware,
+        router=app.router,
+        sessions=read_sessions,
+        write_sessions=sessions,
+        secret=settings.api_key_secret(),
+    )
     app.add_middleware(LatencyMiddleware, metrics=metrics)  # outermost: times everything
     return app

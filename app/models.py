@@ -46,7 +46,7 @@ class Base(DeclarativeBase):
 
 
 class ApiKey(Base):
-    """An API key: only its SHA-256 and its first characters are kept."""
+    """An API key: only its HMAC-SHA-256 (under the server secret) and first characters are kept."""
 
     __tablename__ = "api_keys"
 

@@ -91,7 +91,9 @@ def prepare_database(settings: Settings) -> Engine:
         upgrade(engine)
         with make_sessionmaker(engine).begin() as session:
             for role, key in settings.api_keys:
-                crud.add_api_key(session, role, key, name="PUMPSCHED_API_KEYS")
+                crud.add_api_key(
+                    session, role, key, name="PUMPSCHED_API_KEYS", secret=settings.api_key_secret()
+                )
     except SQLAlchemyError as exc:
         engine.dispose()
         reason = str(getattr(exc, "orig", None) or exc).strip().splitlines()[0]
@@ -117,9 +119,12 @@ def _apikey_create(args: argparse.Namespace) -> None:
         except ValidationError as exc:
             problem = exc.errors()[0]["msg"]
             raise InputError(f"--name: {problem}") from None
-    engine = prepare_database(settings_from_env())
+    settings = settings_from_env()
+    engine = prepare_database(settings)
     with make_sessionmaker(engine).begin() as session:
-        row, key = crud.create_api_key(session, args.role, args.name)
+        row, key = crud.create_api_key(
+            session, args.role, args.name, secret=settings.api_key_secret()
+        )
     engine.dispose()
     if args.json:
         print(json.dumps({"id": row.id, "role": row.role, "name": row.name, "key": key}))
@@ -251,12 +256,12 @@ class EmbeddedWorkers:
                 process.join()
 
 
-def admin_key_for_serve(session: Session, asked: bool) -> tuple[ApiKey, str] | None:
+def admin_key_for_serve(session: Session, asked: bool, secret: bytes) -> tuple[ApiKey, str] | None:
     """A new admin key (row, key) when ``asked`` or when no active key exists yet."""
     from app import crud
 
     if asked or crud.count_api_keys(session) == 0:
-        return crud.create_api_key(session, "admin", "serve")
+        return crud.create_api_key(session, "admin", "serve", secret=secret)
     return None
 
 
@@ -314,7 +319,7 @@ def _serve(args: argparse.Namespace) -> None:
     settings = settings_from_env(host=args.host, port=args.port, workers=args.workers)
     engine = prepare_database(settings)
     with make_sessionmaker(engine).begin() as session:
-        created = admin_key_for_serve(session, args.print_admin_key)
+        created = admin_key_for_serve(session, args.print_admin_key, settings.api_key_secret())
     engine.dispose()
     if created is not None:
         print(f"admin API key {created[0].id} (shown only now): {created[1]}", flush=True)
@@ -430,7 +435,7 @@ def add_service_commands(commands: argparse._SubParsersAction[argparse.ArgumentP
         help="create an API key and print it (shown only once)",
         description=(
             "Create a random API key of a role and print it; the database keeps only its "
-            f"SHA-256. Roles: read < operate < admin. {env}"
+            f"HMAC-SHA-256 under the server's secret. Roles: read < operate < admin. {env}"
         ),
     )
     create.add_argument("--role", required=True, choices=ROLES, help="what the key may do")

@@ -9,7 +9,10 @@ variable                        meaning                                      def
 ``PUMPSCHED_DATA_DIR``          artifacts: ``datasets/``, ``runs/``,         ``data``
                                 ``uploads/``
 ``PUMPSCHED_API_KEYS``          keys created at start-up if absent, comma-   (none)
-                                separated ``role:key`` (key ≥ 16 characters)
+                                separated ``role:key`` (key ≥ 32 characters)
+``PUMPSCHED_KEY_SECRET``        secret of the keys' HMAC-SHA-256 (≥ 32       data dir +
+                                characters); unset: generated on the first   ``/key_secret``
+                                start and kept in the data dir (mode 0600)
 ``PUMPSCHED_MAX_UPLOAD_BYTES``  largest request body (a SCADA upload), bytes 128 MiB
 ``PUMPSCHED_WORKERS``           worker processes ``serve`` embeds            1
 ``PUMPSCHED_HEARTBEAT_SECONDS`` seconds between a running job's writes of    1.0
@@ -28,10 +31,12 @@ variable                        meaning                                      def
 
 from __future__ import annotations
 
+import os
+import secrets
 from pathlib import Path
 from typing import Annotated
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, PrivateAttr, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from app.security import MIN_KEY_LENGTH, ROLES
@@ -63,6 +68,11 @@ class Settings(BaseSettings):
         default_factory=list,
         description="keys created at start-up if absent: comma-separated role:key",
     )
+    key_secret: SecretStr | None = Field(
+        default=None,
+        exclude=True,
+        description="secret of the API keys' HMAC (default: DATA_DIR/key_secret, generated)",
+    )
     max_upload_bytes: int = Field(
         default=128 * _MIB, ge=1, description="largest request body (bytes)"
     )
@@ -89,6 +99,15 @@ class Settings(BaseSettings):
         description="demand forecaster (pumpsched forecast train) for schedules without a "
         "forecast; default DATA_DIR/forecaster.joblib when it exists",
     )
+
+    _secret: bytes | None = PrivateAttr(default=None)
+
+    @field_validator("key_secret")
+    @classmethod
+    def _check_key_secret(cls, value: SecretStr | None) -> SecretStr | None:
+        if value is not None and len(value.get_secret_value()) < MIN_KEY_LENGTH:
+            raise ValueError(f"the key secret needs at least {MIN_KEY_LENGTH} characters")
+        return value
 
     @field_validator("api_keys", mode="before")
     @classmethod
@@ -125,6 +144,35 @@ class Settings(BaseSettings):
             self.database_url = f"sqlite:///{self.data_dir / 'pumpsched.db'}"
         self.database_url = normalise_database_url(self.database_url)
         return self
+
+    @property
+    def key_secret_file(self) -> Path:
+        """Where the generated key secret is kept when ``PUMPSCHED_KEY_SECRET`` is unset."""
+        return self.data_dir / "key_secret"
+
+    def api_key_secret(self) -> bytes:
+        """The secret of the API keys' HMAC: ``key_secret``, else the content of
+        :attr:`key_secret_file`, which the first call creates (64 random hex digits, mode
+        0600). Every process of a deployment must see the same secret."""
+        if self._secret is not None:
+            return self._secret
+        if self.key_secret is not None:
+            self._secret = self.key_secret.get_secret_value().encode()
+            return self._secret
+        path = self.key_secret_file
+        path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            handle = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        except FileExistsError:
+            pass
+        else:
+            with os.fdopen(handle, "w") as out:
+                out.write(secrets.token_hex(32) + "\n")
+        text = path.read_text().strip()
+        if len(text) < MIN_KEY_LENGTH:
+            raise ValueError(f"key secret {path}: shorter than {MIN_KEY_LENGTH} characters")
+        self._secret = text.encode()
+        return self._secret
 
     @property
     def forecaster_file(self) -> Path:

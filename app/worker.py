@@ -146,9 +146,10 @@ class _Monitor(threading.Thread):
         self._phase = text
 
     def add(self, line: str) -> None:
-        """Append ``line`` to the job's log (written with the next heartbeat)."""
+        """Append ``line`` to the job's log (written with the next heartbeat), without the
+        server's absolute paths (:func:`app.jobs.path_redactor`)."""
         with self._lock:
-            self._log = jobs.append_log(self._log, line)
+            self._log = jobs.append_log(self._log, self.worker.redact(line))
 
     @property
     def log(self) -> str:
@@ -250,6 +251,8 @@ class Worker:
         self.sessions: sessionmaker[Session] = make_sessionmaker(self.engine)
         self.id = worker_id or f"{socket.gethostname()}-{os.getpid()}-{secrets.token_hex(3)}"
         self.stop = stop if stop is not None else threading.Event()
+        #: Takes the server's absolute paths out of what a job's readers see.
+        self.redact = jobs.path_redactor(settings.data_dir)
 
     # ------------------------------------------------------------------ loop
     def requeue_stale(self) -> list[jobs.Requeued]:
@@ -363,6 +366,8 @@ class Worker:
     def _end(
         self, model: jobs.JobModel, ident: str, monitor: _Monitor, state: str, **values: object
     ) -> None:
+        if isinstance(values.get("error"), str):
+            values["error"] = self.redact(str(values["error"]))
         with self.sessions.begin() as session:
             done = jobs.finish(
                 session, model, ident, self.id, state, step=monitor.step, log=monitor.log,
@@ -422,7 +427,8 @@ class Worker:
                 dataset_id=run.dataset_id, training_run_id=run.id,
                 evaluation=result.last_eval, training=result.last_train,
             )  # fmt: skip
-            monitor.add(f"succeeded: policy {policy.id} ({out / POLICY})")
+            where = self.settings.stored_path(out / POLICY)
+            monitor.add(f"succeeded: policy {policy.id} ({where})")
             summary = {
                 "steps": result.steps,
                 "seconds": round(result.seconds, 3),

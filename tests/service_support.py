@@ -142,7 +142,9 @@ def api_for(settings: Settings) -> Iterator[Api]:
     headers = {}
     with make_sessionmaker(engine).begin() as session:
         for role in ("read", "operate", "admin"):
-            _, key = crud.create_api_key(session, role, f"test {role}")
+            _, key = crud.create_api_key(
+                session, role, f"test {role}", secret=settings.api_key_secret()
+            )
             headers[role] = {"Authorization": f"Bearer {key}"}
     engine.dispose()
     with TestClient(create_app(settings)) as client:

@@ -3,6 +3,8 @@
 A key is shown once, when created; a revoked key is refused (401) by every route at once;
 the last active admin key cannot be revoked."""
 
+import hashlib
+import hmac
 import json
 import re
 import threading
@@ -10,6 +12,7 @@ from datetime import UTC, datetime
 
 import pytest
 from service_support import api_for, settings_for
+from sqlalchemy import select
 
 from app import crud
 from app.cli import main
@@ -17,6 +20,7 @@ from app.db import make_engine, make_sessionmaker
 from app.errors import ConflictError
 from app.models import ApiKey
 from app.security import SHOWN_CHARACTERS
+from app.settings import Settings
 
 pytest_plugins = ["service_fixtures"]
 
@@ -94,7 +98,7 @@ def test_a_key_is_created_listed_without_its_secret_used_and_revoked(api):
     assert key not in listing.text and key[SHOWN_CHARACTERS:] not in listing.text
     engine = make_engine(api.settings.database_url)
     with make_sessionmaker(engine)() as session:
-        stored = crud.find_api_key(session, key)
+        stored = crud.find_api_key(session, key, api.settings.api_key_secret())
         assert stored is not None and stored.key_hash not in listing.text
     engine.dispose()
     paged = api.get("/v1/api-keys", "admin", params={"limit": 2, "offset": 1}).json()
@@ -183,8 +187,8 @@ def test_two_admins_revoking_each_other_at_once_leave_one(database_url):
     engine = make_engine(database_url)
     sessions = make_sessionmaker(engine)
     with sessions.begin() as session:
-        first = crud.create_api_key(session, "admin", "first")[0].id
-        second = crud.create_api_key(session, "admin", "second")[0].id
+        first = crud.create_api_key(session, "admin", "first", secret=b"s" * 32)[0].id
+        second = crud.create_api_key(session, "admin", "second", secret=b"s" * 32)[0].id
     outcome = {}
 
     def revoke_second():
@@ -381,8 +385,11 @@ def test_apikey_revoke_refuses_the_key_and_reports_bad_ids(cli, database_url, ca
         assert answer.status_code == 401 and answer.json() == {"detail": INVALID}
 
 
-def test_a_revoked_bootstrap_key_stays_revoked(cli, database_url, monkeypatch, capsys):
-    monkeypatch.setenv("PUMPSCHED_API_KEYS", "admin:0123456789abcdefXYZ,read:read-key-0123456789")
+def test_a_revoked_bootstrap_key_stays_revoked(cli, database_url, monkeypatch, capsys, tmp_path):
+    monkeypatch.setenv(
+        "PUMPSCHED_API_KEYS",
+        "admin:0123456789abcdefghijklmnopqrstuvXYZ,read:read-key-0123456789abcdefghijklmnop",
+    )
     assert cli(["apikey", "list", "--json"]) == 0  # adds the keys
     listed = json.loads(capsys.readouterr().out)
     assert [(item["id"], item["role"], item["name"]) for item in listed] == [
@@ -395,7 +402,8 @@ def test_a_revoked_bootstrap_key_stays_revoked(cli, database_url, monkeypatch, c
     assert len(listed) == 2 and listed[0]["revoked_at"] is not None
     engine = make_engine(database_url)
     with make_sessionmaker(engine)() as session:
-        assert crud.find_api_key(session, "read-key-0123456789") is None
+        secret = Settings(data_dir=tmp_path / "data").api_key_secret()
+        assert crud.find_api_key(session, "read-key-0123456789abcdefghijklmnop", secret) is None
         assert crud.count_api_keys(session) == 1
     engine.dispose()
 
@@ -406,3 +414,21 @@ def test_apikey_create_checks_the_name_as_the_api_does(cli, database_url, capsys
         err = capsys.readouterr().err
         assert err.startswith("pumpsched: error: --name: ") and problem in err
     assert stored_keys(database_url) == {}  # nothing written
+
+
+def test_a_key_stored_by_an_earlier_version_works_and_is_rehashed(api):
+    key = "psk_" + "legacy-key-" * 4
+    engine = make_engine(api.settings.database_url)
+    sessions = make_sessionmaker(engine)
+    with sessions.begin() as session:  # as versions before the HMAC stored keys
+        session.add(ApiKey(name="old", role="read", shown=key[:10],
+                           key_hash=hashlib.sha256(key.encode()).hexdigest()))  # fmt: skip
+    headers = {"Authorization": f"Bearer {key}"}
+    for _ in range(2):  # re-hashed at the first use; found under the HMAC afterwards
+        assert api.get("/v1/policies", None, headers=headers).status_code == 200
+        with sessions() as session:
+            stored = session.scalar(select(ApiKey).where(ApiKey.name == "old"))
+        secret = api.settings.api_key_secret()
+        assert stored.key_hash == hmac.new(secret, key.encode(), hashlib.sha256).hexdigest()
+    engine.dispose()
+    assert len(secret) == 64 and api.settings.key_secret_file.stat().st_mode & 0o777 == 0o600

@@ -36,7 +36,7 @@ def _application():
     engine = make_engine(app_settings.database_url)
     upgrade(engine)
     with make_sessionmaker(engine).begin() as session:
-        _, key = crud.create_api_key(session, "admin")
+        _, key = crud.create_api_key(session, "admin", secret=app_settings.api_key_secret())
     engine.dispose()
     return create_app(app_settings), key
 

@@ -2,6 +2,7 @@
 are UTC, keys are stored hashed, settings, and the API on each database."""
 
 import hashlib
+import hmac
 import json
 import os
 from datetime import UTC, datetime, timedelta, timezone
@@ -38,6 +39,13 @@ def empty_url(request, tmp_path):
         yield scoped
 
 
+#: The key secret of the tests that use app.crud directly.
+SECRET = b"test-secret-" * 3
+#: Keys as PUMPSCHED_API_KEYS gives them (at least 32 characters).
+KEY = "0123456789abcdefghijklmnopqrstuvXYZ"
+OTHER_KEY = "abcdefghijklmnopqrstuvwxyz0123456789"
+
+
 def tables(engine):
     return set(inspect(engine).get_table_names())
 
@@ -66,7 +74,7 @@ def test_time_stamps_are_aware_utc(database_url):
     sessions = make_sessionmaker(engine)
     plus_two = timezone(timedelta(hours=2))
     with sessions.begin() as session:
-        key, _ = crud.create_api_key(session, "read")
+        key, _ = crud.create_api_key(session, "read", secret=SECRET)
         key.created_at = datetime(2026, 6, 1, 12, 30, 15, 250_000, tzinfo=plus_two)
     with sessions() as session:
         stored = session.scalar(select(ApiKey.created_at))
@@ -84,25 +92,29 @@ def test_api_keys_are_stored_hashed(database_url):
     engine = make_engine(database_url)
     sessions = make_sessionmaker(engine)
     with sessions.begin() as session:
-        row, key = crud.create_api_key(session, "operate", "plant")
-        assert crud.add_api_key(session, "admin", key) is None  # the same key twice
+        row, key = crud.create_api_key(session, "operate", "plant", secret=SECRET)
+        assert crud.add_api_key(session, "admin", key, secret=SECRET) is None  # the same key twice
     assert key.startswith("psk_") and len(key) == 47
     with sessions.begin() as session:
         stored = session.get(ApiKey, row.id)
-        assert stored.key_hash == hashlib.sha256(key.encode()).hexdigest()
+        assert stored.key_hash == hmac.new(SECRET, key.encode(), hashlib.sha256).hexdigest()
+        assert stored.key_hash != hashlib.sha256(key.encode()).hexdigest()
         assert stored.shown == key[:10] and key not in (stored.key_hash, stored.name)
-        assert crud.find_api_key(session, key).role == "operate"
-        assert crud.find_api_key(session, key + "x") is None
+        assert crud.find_api_key(session, key, SECRET).role == "operate"
+        assert crud.find_api_key(session, key + "x", SECRET) is None
+        assert crud.find_api_key(session, key, b"another secret" * 3) is None
         assert crud.count_api_keys(session) == 1
         stored.revoked_at = datetime.now(UTC)
     with sessions() as session:
-        assert crud.find_api_key(session, key) is None and crud.count_api_keys(session) == 0
+        assert crud.find_api_key(session, key, SECRET) is None
+        assert crud.count_api_keys(session) == 0
     engine.dispose()
 
 
 def test_apikey_create_prints_a_new_key_once(tmp_path, monkeypatch, capsys):
     url = f"sqlite:///{tmp_path / 'keys.db'}"
     monkeypatch.setenv("PUMPSCHED_DATABASE_URL", url)
+    monkeypatch.setenv("PUMPSCHED_DATA_DIR", str(tmp_path / "data"))
     assert _main(["apikey", "create", "--role", "admin", "--name", "ops"]) == 0
     out, err = capsys.readouterr()
     key = out.strip()
@@ -111,9 +123,11 @@ def test_apikey_create_prints_a_new_key_once(tmp_path, monkeypatch, capsys):
     created = json.loads(capsys.readouterr().out)
     assert created["role"] == "read" and created["key"].startswith("psk_")
     engine = make_engine(url)
+    secret = Settings(data_dir=tmp_path / "data").api_key_secret()
+    assert (tmp_path / "data" / "key_secret").stat().st_mode & 0o777 == 0o600
     with make_sessionmaker(engine)() as session:
-        assert crud.find_api_key(session, key).name == "ops"
-        assert crud.find_api_key(session, created["key"]).id == created["id"]
+        assert crud.find_api_key(session, key, secret).name == "ops"
+        assert crud.find_api_key(session, created["key"], secret).id == created["id"]
     engine.dispose()
     with pytest.raises(SystemExit) as exit_info:  # argparse refuses an unknown role
         _main(["apikey", "create", "--role", "root"])
@@ -125,11 +139,11 @@ def test_serve_prints_an_admin_key_on_the_first_start_or_when_asked(database_url
     engine = make_engine(database_url)
     sessions = make_sessionmaker(engine)
     with sessions.begin() as session:
-        first = admin_key_for_serve(session, asked=False)
+        first = admin_key_for_serve(session, asked=False, secret=SECRET)
     assert first is not None and first[0].role == "admin" and first[0].name == "serve"
     with sessions.begin() as session:
-        assert admin_key_for_serve(session, asked=False) is None  # the next starts
-        again = admin_key_for_serve(session, asked=True)  # --print-admin-key
+        assert admin_key_for_serve(session, asked=False, secret=SECRET) is None  # the next starts
+        again = admin_key_for_serve(session, asked=True, secret=SECRET)  # --print-admin-key
     assert again is not None and again[1] != first[1]
     with sessions() as session:
         assert crud.count_api_keys(session) == 2
@@ -138,21 +152,30 @@ def test_serve_prints_an_admin_key_on_the_first_start_or_when_asked(database_url
 
 def test_settings_from_the_environment(tmp_path, monkeypatch):
     monkeypatch.setenv("PUMPSCHED_DATA_DIR", str(tmp_path / "store"))
-    monkeypatch.setenv("PUMPSCHED_API_KEYS", "admin:0123456789abcdefXYZ, read:abcdefghijklmnopq,")
+    monkeypatch.setenv(
+        "PUMPSCHED_API_KEYS",
+        f"admin:{KEY}, read:{OTHER_KEY},",
+    )
     monkeypatch.setenv("PUMPSCHED_WORKERS", "3")
     settings = Settings()
     assert settings.database_url == f"sqlite:///{tmp_path / 'store' / 'pumpsched.db'}"
-    assert settings.api_keys == [("admin", "0123456789abcdefXYZ"), ("read", "abcdefghijklmnopq")]
+    assert settings.api_keys == [
+        ("admin", "0123456789abcdefghijklmnopqrstuvXYZ"),
+        ("read", "abcdefghijklmnopqrstuvwxyz0123456789"),
+    ]
     assert (settings.workers, settings.host, settings.port) == (3, "127.0.0.1", 8000)
     assert settings.max_upload_bytes == 128 * 1024 * 1024
     assert settings.datasets_dir == tmp_path / "store" / "datasets"
     pg = Settings(database_url="postgresql://postgres@127.0.0.1:5432/test")
     assert pg.database_url == "postgresql+psycopg://postgres@127.0.0.1:5432/test"
-    monkeypatch.setenv("PUMPSCHED_API_KEYS", "root:0123456789abcdefXYZ")
+    monkeypatch.setenv("PUMPSCHED_API_KEYS", f"root:{KEY}")
     with pytest.raises(ValidationError, match="API key role 'root': expected one of read"):
         Settings()
     monkeypatch.setenv("PUMPSCHED_API_KEYS", "admin:short")
-    with pytest.raises(ValidationError, match="5 characters, at least 16 needed"):
+    with pytest.raises(ValidationError, match="5 characters, at least 32 needed"):
+        Settings()
+    monkeypatch.setenv("PUMPSCHED_API_KEYS", "admin:0123456789abcdefXYZ")  # 19: too short now
+    with pytest.raises(ValidationError, match="19 characters, at least 32 needed"):
         Settings()
     monkeypatch.delenv("PUMPSCHED_API_KEYS")
     with pytest.raises(InputError, match="settings: PUMPSCHED_WORKERS: Input should be greater"):
@@ -161,12 +184,17 @@ def test_settings_from_the_environment(tmp_path, monkeypatch):
 
 def test_bootstrap_keys_and_an_unreachable_database(tmp_path):
     settings = settings_for(
-        tmp_path, f"sqlite:///{tmp_path / 'boot.db'}", api_keys="admin:0123456789abcdefXYZ"
+        tmp_path,
+        f"sqlite:///{tmp_path / 'boot.db'}",
+        api_keys=f"admin:{KEY}",
     )
     for _ in range(2):  # at every start; added once
         engine = prepare_database(settings)
         with make_sessionmaker(engine)() as session:
-            assert crud.find_api_key(session, "0123456789abcdefXYZ").role == "admin"
+            found = crud.find_api_key(
+                session, "0123456789abcdefghijklmnopqrstuvXYZ", settings.api_key_secret()
+            )
+            assert found is not None and found.role == "admin"
             assert crud.count_api_keys(session) == 1
         engine.dispose()
     away = settings_for(tmp_path, "postgresql://nobody@127.0.0.1:1/none")

@@ -176,7 +176,7 @@ def test_a_run_trains_through_a_worker_and_becomes_a_policy(service):
     log = run.log.splitlines()
     assert "claimed by worker w-1 (attempt 1)" in log[1]
     assert any("train at update 10: loss" in line for line in log)
-    assert log[-1].endswith(f"succeeded: policy {policy.id} ({out / 'policy.pt'})")
+    assert log[-1].endswith(f"succeeded: policy {policy.id} (runs/{ident}/policy.pt)")
 
 
 def test_a_run_whose_worker_died_resumes_from_its_checkpoint(service, tmp_path):
@@ -280,6 +280,10 @@ def test_a_run_on_a_data_set_changed_on_disk_fails(service, tmp_path, shared_set
     run = row(service, ident)
     assert run.state == "failed" and "changed since it was registered" in run.error
     assert run.log.splitlines()[-1].endswith(run.error)
+    # what a read key sees holds no absolute path of the server
+    assert str(tmp_path) not in run.error and str(tmp_path) not in run.log
+    assert str(settings.data_dir.resolve()) not in run.log
+    assert "at …/changed changed since" in run.error
 
 
 def test_the_worker_command_takes_the_queued_runs(service, monkeypatch, capsys):

@@ -12,13 +12,13 @@ unchecked (its 404 or 405 needs no key).
 from __future__ import annotations
 
 import re
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 from fastapi.dependencies.models import Dependant
 from fastapi.responses import JSONResponse
 from fastapi.routing import iter_route_contexts
+from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.concurrency import run_in_threadpool
 from starlette.datastructures import Headers
@@ -122,8 +122,10 @@ class ApiKeyMiddleware:
         The application's router (to find the route of a request).
     sessions
         Read-only sessions (:func:`app.db.read_only`) for the lookup.
-    lookup
-        ``(session, key) -> row or None`` (default :func:`app.crud.find_api_key`).
+    write_sessions
+        Sessions that write, to re-hash a key stored under a bare SHA-256 once.
+    secret
+        The secret of the keys' HMAC.
     """
 
     def __init__(
@@ -131,19 +133,27 @@ class ApiKeyMiddleware:
         app: ASGIApp,
         router: Router,
         sessions: sessionmaker[Session],
-        lookup: Callable[[Session, str], ApiKey | None] = crud.find_api_key,
+        write_sessions: sessionmaker[Session],
+        secret: bytes,
     ) -> None:
         self.app = app
         self.routes = RouteTable(router)
         self.sessions = sessions
-        self.lookup = lookup
+        self.write_sessions = write_sessions
+        self.secret = secret
 
     def _find(self, key: str) -> ApiKey | None:
         with self.sessions() as session:
-            row = self.lookup(session, key)
+            row = crud.find_api_key(session, key, self.secret)
             if row is not None:
                 session.expunge(row)
-            return row
+        if row is not None and crud.needs_rehash(row, key):
+            try:
+                with self.write_sessions.begin() as session:
+                    crud.rehash_api_key(session, row.id, key, self.secret)
+            except SQLAlchemyError:  # the next lookup tries again
+                pass
+        return row
 
     async def _refuse(self, scope: Scope, receive: Receive, send: Send, message: str) -> None:
         response = JSONResponse(

@@ -12,7 +12,7 @@ from typing import Annotated
 from fastapi import APIRouter, Path, Response, status
 
 from app import crud
-from app.api.deps import AdminKey, Limit, Offset, SessionDep, WriteSessionDep
+from app.api.deps import AdminKey, Limit, Offset, SessionDep, SettingsDep, WriteSessionDep
 from app.api.responses import errors
 from app.schemas import ApiKeyCreate, ApiKeyCreated, ApiKeyOut, Page
 
@@ -39,11 +39,15 @@ def list_api_keys(
     responses=errors(400, 401, 403, 413),
 )
 def create_api_key(
-    body: ApiKeyCreate, response: Response, session: WriteSessionDep, _: AdminKey
+    body: ApiKeyCreate,
+    response: Response,
+    session: WriteSessionDep,
+    settings: SettingsDep,
+    _: AdminKey,
 ) -> ApiKeyCreated:
     """Create a random key of ``role``; the answer holds the key in clear, the only time it
-    is shown (the service keeps its SHA-256)."""
-    row, key = crud.create_api_key(session, body.role, body.name)
+    is shown (the service keeps its HMAC-SHA-256 under the server's secret)."""
+    row, key = crud.create_api_key(session, body.role, body.name, secret=settings.api_key_secret())
     session.commit()
     response.headers["Cache-Control"] = "no-store"
     return ApiKeyCreated.of_new(row, key)
