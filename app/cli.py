@@ -112,7 +112,7 @@ def _network_info(args: argparse.Namespace) -> None:
 
 # --------------------------------------------------------------------------- simulate
 def _simulate(args: argparse.Namespace) -> None:
-    start = parse_start(args.start)
+    start = parse_start(args.start, ImportConfig().utc_offset_hours)
     out = _output_path(args.out)
     with HydraulicEngine(resolve_network(args.network)) as engine:
         steps = len(step_times(start, args.days, engine.step_seconds))
@@ -185,10 +185,21 @@ def _print_figures(figures: dict[str, object], as_json: bool) -> None:
     )
 
 
+def _plant_start(text: str) -> str:
+    """``--start`` as the plant's time: as given when naive, converted from its offset
+    otherwise (:func:`~simulator.schedule.parse_timestamp`)."""
+    plant = parse_start(text, ImportConfig().utc_offset_hours)
+    try:
+        parse_start(text)
+    except InputError:  # it had an offset
+        return plant.isoformat()
+    return text
+
+
 def _data_generate(args: argparse.Namespace) -> None:
     config = GenerateConfig(
         years=GenerateConfig.years if args.years is None else args.years, seed=args.seed,
-        start=args.start, days=args.days,
+        start=_plant_start(args.start), days=args.days,
         initial_level_m=args.initial_level,
     )  # fmt: skip
     days = config.n_days()

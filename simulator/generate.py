@@ -25,6 +25,7 @@ from simulator.errors import InputError
 from simulator.hydraulics import EngineConfig, HydraulicEngine
 from simulator.network import NetworkConfig, PlantLayout, build_network
 from simulator.operator import OperatorConfig, OperatorEmulation
+from simulator.schedule import parse_timestamp
 
 __all__ = [
     "GenerateConfig",
@@ -91,12 +92,7 @@ class GenerateConfig:
     network: NetworkConfig = field(default_factory=NetworkConfig)
 
     def __post_init__(self) -> None:
-        try:
-            valid = not pd.isna(pd.Timestamp(self.start))
-        except (ValueError, TypeError):
-            valid = False
-        if not valid:
-            raise InputError(f"start {self.start!r} is not an ISO 8601 date")
+        parse_timestamp(self.start, "start")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise InputError(f"seed {self.seed!r}: it must be a whole number >= 0")
         if not 0.0 <= self.initial_level_m <= self.network.tank.max_level_m:

@@ -11,7 +11,9 @@ Every problem raises :class:`~simulator.errors.InputError` naming the file and l
 
 from __future__ import annotations
 
+import datetime as dt
 import math
+import re
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -24,6 +26,7 @@ from simulator.errors import InputError
 __all__ = [
     "demand_for_steps",
     "parse_start",
+    "parse_timestamp",
     "read_demand",
     "read_schedule",
     "schedule_actions",
@@ -35,15 +38,54 @@ __all__ = [
 IMPLAUSIBLE_DEMAND_FACTOR = 10.0
 
 
-def parse_start(text: str) -> pd.Timestamp:
-    """An ISO 8601 timestamp, such as ``2026-06-01T00:00``."""
+_ISO_DATE = re.compile(r"^(\d{4})-(\d{2})-(\d{2})(?:[T ]|$)")
+
+
+def parse_timestamp(
+    text: str, what: str = "start", utc_offset_hours: float | None = None
+) -> pd.Timestamp:
+    """An ISO 8601 timestamp of plant time, such as ``2026-06-01T00:00`` or
+    ``2026-06-01`` (``datetime.fromisoformat``'s grammar: no other order of day and month,
+    so ``01/06/2019`` is refused rather than read as 6 January).
+
+    ``what`` names the input in the errors. A well-formed date that the calendar does not
+    have (``2026-02-30``) is named as such. A timestamp with a UTC offset (``Z``,
+    ``+02:00``) is converted to the plant's clock, naive local standard time at
+    ``utc_offset_hours`` from UTC (the callers pass
+    :attr:`simulator.scada.ImportConfig.utc_offset_hours`), and refused when that is None.
+    """
+    stripped = str(text).strip()
     try:
-        start = pd.Timestamp(text)
-    except (ValueError, TypeError):
-        raise InputError(f"start {text!r} is not an ISO 8601 timestamp") from None
-    if pd.isna(start):
-        raise InputError(f"start {text!r} is not an ISO 8601 timestamp")
-    return start
+        parsed = dt.datetime.fromisoformat(stripped)
+    except ValueError:
+        match = _ISO_DATE.match(stripped)
+        if match:
+            year, month, day = (int(g) for g in match.groups())
+            try:
+                dt.date(year, month, day)
+            except ValueError as exc:
+                raise InputError(
+                    f"{what} {text!r}: {match.group(0).strip(' T')} is not a date of the "
+                    f"calendar ({exc})"
+                ) from None
+        raise InputError(
+            f"{what} {text!r} is not an ISO 8601 timestamp (YYYY-MM-DD or "
+            "YYYY-MM-DDTHH:MM, e.g. 2026-06-01T06:30)"
+        ) from None
+    if parsed.tzinfo is not None and parsed.utcoffset() is not None:
+        if utc_offset_hours is None:
+            raise InputError(
+                f"{what} {text!r} has a UTC offset: give the plant's local standard time "
+                "without one"
+            )
+        plant = dt.timezone(dt.timedelta(hours=utc_offset_hours))
+        parsed = parsed.astimezone(plant).replace(tzinfo=None)
+    return pd.Timestamp(parsed)
+
+
+def parse_start(text: str, utc_offset_hours: float | None = None) -> pd.Timestamp:
+    """A simulation's ``--start``: :func:`parse_timestamp`."""
+    return parse_timestamp(text, "start", utc_offset_hours)
 
 
 def step_times(start: pd.Timestamp, days: float, step_seconds: int) -> pd.DatetimeIndex:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+import pandas as pd
 import pytest
 
 import app.cli as cli
@@ -88,3 +89,51 @@ def test_train_without_an_eval_year_is_refused_before_anything_is_written(
     with pytest.raises(InputError, match=r"--eval-days 30: the eval split has 14 complete days"):
         policies.training._check_days(_two_years(generated), longer)
     policies.training._check_days(_two_years(generated), replace(longer, eval_days=14))
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("01/06/2019", "is not an ISO 8601 timestamp (YYYY-MM-DD or YYYY-MM-DDTHH:MM"),
+        ("2026-02-30T00:00", "2026-02-30 is not a date of the calendar"),
+        ("2026-13-01", "2026-13-01 is not a date of the calendar"),
+    ],
+)
+def test_timestamps_are_iso_8601_only_and_an_impossible_date_is_named(
+    text, message, tmp_path, monkeypatch, capsys
+):
+    monkeypatch.setattr(simulator.generate, "generate_operation", _never)
+    code = cli.main(["data", "generate", "--start", text, "--days", "1", "--out", str(tmp_path)])
+    assert code == cli.EXIT_INPUT
+    assert message in capsys.readouterr().err
+
+
+def test_iso_timestamps_parse_to_plant_time():
+    from simulator.schedule import parse_timestamp
+
+    assert parse_timestamp("2019-06-01") == pd.Timestamp("2019-06-01 00:00")
+    assert parse_timestamp("2019-06-01T06:30") == pd.Timestamp("2019-06-01 06:30")
+    assert parse_timestamp("2019-06-01 06:30:10") == pd.Timestamp("2019-06-01 06:30:10")
+
+
+def test_a_timestamp_with_an_offset_is_converted_to_plant_time():
+    from simulator.schedule import parse_timestamp
+
+    assert parse_timestamp("2020-07-01T06:00:00Z", utc_offset_hours=1.0) == pd.Timestamp(
+        "2020-07-01 07:00"
+    )
+    assert parse_timestamp("2020-07-01T08:00+02:00", utc_offset_hours=1.0) == pd.Timestamp(
+        "2020-07-01 07:00"
+    )
+    with pytest.raises(InputError, match="has a UTC offset"):
+        parse_timestamp("2020-07-01T06:00:00Z")
+
+
+def test_generate_takes_an_offset_start_in_plant_time(tmp_path):
+    import json
+
+    out = tmp_path / "set"
+    assert cli.main(["data", "generate", "--start", "2019-01-01T00:00Z", "--days", "1",
+                     "--out", str(out)]) == 0  # fmt: skip
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["config"]["start"] == "2019-01-01T01:00:00"  # UTC+01:00
