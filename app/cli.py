@@ -640,7 +640,7 @@ class StrictParser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every command (also used to test ``--help``)."""
-    parser = StrictParser(
+    parser: argparse.ArgumentParser = StrictParser(
         prog="pumpsched",
         description="Pump scheduling for a water works: simulate, learn, recommend.",
     )
