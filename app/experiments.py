@@ -79,7 +79,7 @@ __all__ = [
 
 #: Learners the sampling study compares strategies with.
 SAMPLING_ALGOS: tuple[str, ...] = ("rem", "bcq", "ddqn")
-#: The paper's algorithms and rewards (problem.md §6).
+#: The paper's algorithms and rewards (docs/training.md).
 PAPER_ALGOS: tuple[str, ...] = ("rem", "bcq", "simil-rem")
 PAPER_REWARDS: tuple[str, ...] = ("pi1", "pi2")
 #: ρ of the paper's main grid.

@@ -52,7 +52,7 @@ __all__ = [
 ]
 
 #: The paper's Table 2: electricity vs real-world operation, mean ± std over 5 models (%),
-#: by (algorithm, reward) (problem.md §6).
+#: by (algorithm, reward) (docs/training.md).
 PAPER_ENERGY_VS_REAL_PCT: dict[tuple[str, str], tuple[float, float]] = {
     ("rem", "pi1"): (-1.11, 9.78),
     ("rem", "pi2"): (4.08, 7.93),

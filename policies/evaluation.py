@@ -243,7 +243,7 @@ def evaluate(
     model
         The pump table for the refill price e* (default: measured on the network).
 
-    The stored-water correction (evaluation.md): ΔV = (recorded end level − policy end
+    The stored-water correction (docs/evaluation.md): ΔV = (recorded end level − policy end
     level) · A (m³), corrected energy = E + ΔV · e*(policy end level), e* the lowest
     specific energy of any pump there (kWh/m³).
     """

@@ -1,6 +1,6 @@
 """The Q-network of the learners: an LSTM over the stacked observations, two dense layers.
 
-SIMIL paper, Table 1 (problem.md §5): the last ``stack`` = 4 observations (oldest first)
+SIMIL paper, Table 1 (docs/training.md): the last ``stack`` = 4 observations (oldest first)
 go through LSTM(100); its last hidden state through Dense(100) → Dense(100) (ReLU); a
 linear layer gives one Q-value per action and head,
 

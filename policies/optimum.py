@@ -8,7 +8,7 @@ schedule of least energy — or least cost under a time-of-use tariff — that k
 * the water-quality condition: once per operating day the level falls below 5 m,
 * each pump at most once per operating day, one pump at a time,
 * and ends the horizon at least at a terminal level (for a day of the evaluation: the
-  recorded end level, evaluation.md),
+  recorded end level, docs/evaluation.md),
 
 is found by dynamic programming on the tabulated pump model (:mod:`policies.pump_model`),
 then re-simulated through the step-wise EPANET engine, which gives its real energy,
@@ -1081,7 +1081,7 @@ class DayOptimum:
     end_level_m
         The optimum's end level (m).
     corrected_energy_kwh
-        Energy with the stored-water correction of evaluation.md (kWh); ≤ ``energy_kwh``
+        Energy with the stored-water correction of docs/evaluation.md (kWh); ≤ ``energy_kwh``
         since the optimum ends at least as high as the record.
     saving_pct
         (recorded − optimum) / recorded · 100: what the optimum saves (%).
@@ -1153,7 +1153,7 @@ def optimum_days(
     Each day starts at its recorded 00:00 level with all pumps off, no pump used and the
     quality flag down, faces its recorded demand, and must end at or above its recorded
     end level (the level at the next 00:00; the day's last logged level for the last day
-    of the set), as evaluation.md prescribes.
+    of the set), as docs/evaluation.md prescribes.
 
     Parameters
     ----------

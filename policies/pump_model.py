@@ -210,7 +210,7 @@ class PumpModel:
 
     def cheapest_specific_energy_kwh_m3(self, level_m: ArrayLike) -> NDArray[np.float64]:
         """e*: the lowest specific energy (kWh/m³) of any pump at ``level_m`` (m), the price
-        of the cheapest refill in the stored-water correction (evaluation.md)."""
+        of the cheapest refill in the stored-water correction (docs/evaluation.md)."""
         result: NDArray[np.float64] = self.specific_energy_kwh_m3(level_m).min(axis=0)
         return result
 

@@ -1,4 +1,5 @@
-"""SIMIL (problem.md §5): imitate the operators with k nearest neighbours, reward familiar states.
+"""SIMIL (docs/training.md): imitate the operators with k nearest neighbours, reward
+familiar states.
 
 The SIMIL paper's Algorithm 1, lines 1–8, and what it needs:
 

@@ -1,8 +1,9 @@
 """Operating limits of the tank and the figures that say whether a run kept them.
 
-The limits are those of the Worms water works (problem.md §1): at least 3 m of water for
-safety, the level below half (5 m) once per operating day for water quality, and the
-tank's maximum level (10 m) as the physical limit whose reaching is an overflow.
+The limits are those of the Worms water works (docs/engine.md, "The reference plant"):
+at least 3 m of water for safety, the level below half (5 m) once per operating day for
+water quality, and the tank's maximum level (10 m) as the physical limit whose reaching
+is an overflow.
 """
 
 from __future__ import annotations

@@ -5,10 +5,10 @@ industrial 24-hour patterns of WNTR's ``DemandPatternLibrary`` (70 % / 20 % / 10
 interpolated linearly and periodically to the simulation step.
 
 * :func:`default_demand_m3h` is that shape alone, scaled so that every day delivers
-  ``daily_volume_m3`` (20,000 m³ for the Worms reference, problem.md §1): it stands in for
+  ``daily_volume_m3`` (20,000 m³ for the Worms reference, docs/engine.md): it stands in for
   measured demand wherever none is given.
 * :func:`generate_demand` makes a realistic stand-in for three years of 1-minute SCADA
-  demand (problem.md §3), reproducible from a seed. Demand at step t of day d is
+  demand (docs/data.md), reproducible from a seed. Demand at step t of day d is
 
   .. math::
 

@@ -57,7 +57,7 @@ class EnvConfig:
     Parameters
     ----------
     reward
-        ``"pi1"`` (efficiency) or ``"pi2"`` (electricity), problem.md §4.
+        ``"pi1"`` (efficiency) or ``"pi2"`` (electricity), docs/engine.md.
     split
         Days are drawn from this split of the data set (``None``: every day).
     problem, rewards, engine, network

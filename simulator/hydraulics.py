@@ -4,7 +4,7 @@ The engine opens the network once (``ENopenH``), and each :meth:`HydraulicEngine
 sets the pumps and the demand, then advances the hydraulic clock by exactly one control
 step (``ENrunH``/``ENnextH``) from where it stands; it never re-solves from t = 0.
 
-Conventions (see ``epanet-notes.md``):
+Conventions (see docs/engine.md):
 
 * A step covers [t, t + Δt). ``tank_level_m`` is the level at its start (what an operator
   or a policy sees when deciding), ``tank_level_end_m`` the level at its end, which is the

@@ -1,6 +1,6 @@
 """The water network: the Worms reference model built in code, or a utility's own file.
 
-The reference (problem.md §2) is built with WNTR from one :class:`NetworkConfig`, in SI
+The reference (docs/engine.md) is built with WNTR from one :class:`NetworkConfig`, in SI
 units: reservoir ``R`` (head 0 m) → suction junction ``S`` → four parallel fixed-speed
 pumps NP1–NP4 → discharge junction ``D`` → transmission main (4,000 m, DN 800) → tank
 ``T`` (bottom 47 m, 10 m high, 1,600 m²) → city main (3,000 m, DN 900) → demand
@@ -142,7 +142,7 @@ def _reference_pipes() -> tuple[PipeConfig, ...]:
 
 @dataclass(frozen=True)
 class NetworkConfig:
-    """Everything that defines the reference network (problem.md §2), SI units.
+    """Everything that defines the reference network (docs/engine.md), SI units.
 
     The defaults are the Worms reference; the demand junction's base demand is the mean
     of the default demand curve and the exported file carries that curve as an hourly

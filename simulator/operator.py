@@ -1,6 +1,7 @@
 """A rule-based emulation of the Worms operators, the stand-in for the real operation logs.
 
-What the operators do (problem.md §1 and §3), as rules with human variability:
+What the operators do (docs/engine.md, "The reference plant"; docs/data.md), as rules
+with human variability:
 
 * **Night fill with the main pump** (NP2, the most efficient): started in the evening (a
   time drawn each day, or earlier when the level falls low), it runs through the night,
@@ -24,7 +25,7 @@ What the operators do (problem.md §1 and §3), as rules with human variability:
 
 The parameters were calibrated (see the README) so that over the generated data set the
 action shares match the paper's real-world operation, NOP 30.47 %, NP1 8.30 %,
-NP2 43.42 %, NP3 8.31 %, NP4 9.50 % (problem.md §3), within ±3 percentage points.
+NP2 43.42 %, NP3 8.31 %, NP4 9.50 % (docs/data.md), within ±3 percentage points.
 """
 
 from __future__ import annotations

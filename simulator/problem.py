@@ -1,4 +1,4 @@
-"""The decision problem (problem.md §4): the POMDP's observation, its stacking, and the
+"""The decision problem (docs/engine.md): the POMDP's observation, its stacking, and the
 step-by-step bookkeeping an environment or a closed-loop evaluator needs.
 
 A step covers [t, t + Δt) (Δt = 60 s); an episode is one operating day, the calendar day
@@ -78,7 +78,7 @@ def _reference_level_bounds() -> tuple[float, float]:
 
 @dataclass(frozen=True)
 class ProblemConfig:
-    """The POMDP of problem.md §4: steps, episodes, stacking and normalisation bounds.
+    """The POMDP of docs/engine.md: steps, episodes, stacking and normalisation bounds.
 
     Parameters
     ----------
@@ -214,7 +214,7 @@ class ProblemConfig:
     def with_demand_bound(self, demand_m3h: ArrayLike) -> ProblemConfig:
         """This configuration with the demand bounds (0, max observed demand) (m³/h).
 
-        problem.md §4 takes the bounds from the historical data: pass the training
+        docs/engine.md takes the bounds from the historical data: pass the training
         split's demand to avoid looking at evaluation data.
         """
         demand = as_float_array(demand_m3h, "demand_m3h")

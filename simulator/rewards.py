@@ -1,4 +1,4 @@
-"""The rewards Π1 (efficiency) and Π2 (electricity) of problem.md §4 (SIMIL paper).
+"""The rewards Π1 (efficiency) and Π2 (electricity) of docs/engine.md (SIMIL paper).
 
 For a step t with action :math:`a_t`, the running pump's mean flow Q (m³/h) and electric
 power kW (kW), both min–max normalised with lower bound 0
@@ -27,7 +27,7 @@ The first (energy) term is dropped under NOP; :math:`\\exp(-kW_n/Q_n)` is taken 
     end level is first below 5 m while no step-start level of the day so far was;
   - else 0.
 * :math:`P_t` is the run time (steps × ``runtime_unit``) of the chosen action over
-  [t − W, t − 1]; NOP accumulates under Π2 only (interpretation of problem.md §4).
+  [t − W, t − 1]; NOP accumulates under Π2 only (interpretation of docs/engine.md).
 * :math:`\\omega_t` = 30 on a switch (:math:`a_t \\ne a_{t-1}`) to a pump that already ran
   earlier in the same operating day, else 1.
 
@@ -77,7 +77,7 @@ def _reference_max_level_m() -> float:
 
 @dataclass(frozen=True)
 class RewardConfig:
-    """Constants of Π1 and Π2 (problem.md §4, SIMIL paper).
+    """Constants of Π1 and Π2 (docs/engine.md, SIMIL paper).
 
     Parameters
     ----------

@@ -3,7 +3,7 @@
 Every row t of a data set (one step, see :mod:`simulator.dataset`) is one transition
 :math:`(s_t, a_t, r_t, s_{t+1}, d_t)`:
 
-* :math:`s_t` is the stack of observations of rows ``stack_index[t]`` (problem.md §4,
+* :math:`s_t` is the stack of observations of rows ``stack_index[t]`` (docs/engine.md,
   :mod:`simulator.problem`); the 24 h windows reach back into the data set's earlier rows,
   across days (the first day of a set has a shorter past: its run times count only the
   rows present, its first previous action is NOP);

@@ -58,7 +58,7 @@ def test_generated_demand_is_reproducible_and_per_minute():
 
 def test_generated_volumes_match_the_water_works(three_years):
     daily = three_years.resample("D").sum() / 60.0  # m³ per day
-    assert daily.mean() == pytest.approx(20_000, rel=0.02)  # problem.md: ~20,000 m³/day
+    assert daily.mean() == pytest.approx(20_000, rel=0.02)  # the reference plant: ~20,000 m³/day
     assert 27_000 < daily.max() < 36_000  # hot days: ~30,000 m³
     by_month = daily.groupby(daily.index.month).mean()
     assert by_month[[6, 7, 8]].mean() > 1.10 * by_month[[12, 1, 2]].mean()

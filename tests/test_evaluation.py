@@ -27,7 +27,7 @@ def recorded(generated):
 def test_the_record_replayed_gives_back_the_recorded_energy(recorded):
     totals = recorded.totals()
     assert totals["policy"] == "recorded" and totals["days"] == DAYS
-    assert abs(totals["raw_energy_vs_recorded_pct"]) < 1.0  # evaluation.md: within 1 %
+    assert abs(totals["raw_energy_vs_recorded_pct"]) < 1.0  # docs/evaluation.md: within 1 %
     assert abs(totals["energy_vs_recorded_pct"]) < 1.0
     days = recorded.days
     np.testing.assert_allclose(days["energy_kwh"], days["recorded_energy_kwh"], rtol=0.01)

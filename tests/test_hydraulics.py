@@ -16,7 +16,7 @@ def test_a_step_reports_units_and_advances_the_clock(engine):
     r = engine.step("NP2", 800.0)
     assert engine.time_s == 60
     assert r.tank_level_m == pytest.approx(5.0)
-    assert r.flow_m3h == pytest.approx(1277, rel=0.005)  # problem.md: NP2 at 5 m
+    assert r.flow_m3h == pytest.approx(1277, rel=0.005)  # NP2 at 5 m (reference)
     assert r.power_kw == pytest.approx(229, rel=0.01)
     assert r.energy_kwh == pytest.approx(r.power_kw / 60)
     # head at C = tank head minus friction in the city main: a little below 52 m

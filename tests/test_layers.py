@@ -1,4 +1,4 @@
-"""The layers of architecture.md: simulator ← policies ← app, never the other way."""
+"""The layers of docs/index.md (Layout): simulator ← policies ← app, never the other way."""
 
 import ast
 from pathlib import Path

@@ -13,7 +13,8 @@ from simulator.network import (
     write_network,
 )
 
-# problem.md §2: single-pump operating points at tank levels 3 / 5 / 7 m (a check, not a source)
+# the reference plant's single-pump operating points at tank levels 3 / 5 / 7 m
+# (docs/engine.md; a check, not a source)
 TABLE = {
     "NP1": ((1621, 1576, 1531), 324),
     "NP2": ((1313, 1277, 1240), 229),

@@ -26,7 +26,7 @@ def test_the_table_is_a_grid_over_the_tank_with_nop_first(model):
     assert len(model.level_m) == 101 and model.level_step_m == pytest.approx(0.1)
     assert model.tank_area_m2 == pytest.approx(1600.0, rel=1e-4)
     assert (model.flow_m3h[0] == 0).all() and (model.power_kw[0] == 0).all()
-    # problem.md §2's check table at 3 / 5 / 7 m (flow m³/h), power ≈ constant (kW)
+    # the reference's check table at 3 / 5 / 7 m (flow m³/h), power ≈ constant (kW)
     flow = model.flow_at(np.array([3.0, 5.0, 7.0]), np.array([[1], [2], [3], [4]]))
     expected = [[1621, 1576, 1531], [1313, 1277, 1240], [1096, 1062, 1026], [856, 826, 794]]
     np.testing.assert_allclose(flow, expected, atol=1.0)
@@ -99,7 +99,7 @@ def test_few_trajectories_step_in_floats_to_the_same_bits(
 
 def test_specific_energy_and_the_cheapest_refill(model):
     e = model.specific_energy_kwh_m3(np.array([3.0, 5.0, 7.0]))
-    np.testing.assert_allclose(e[1], [0.173, 0.179, 0.185], atol=1e-3)  # NP2, problem.md
+    np.testing.assert_allclose(e[1], [0.173, 0.179, 0.185], atol=1e-3)  # NP2 (docs/engine.md)
     np.testing.assert_allclose(model.cheapest_specific_energy_kwh_m3(5.0), e[1, 1])
 
 

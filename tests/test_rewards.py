@@ -1,4 +1,4 @@
-"""Π1 and Π2, step by step by hand (problem.md §4)."""
+"""Π1 and Π2, step by step by hand (docs/engine.md)."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ from simulator.rewards import (
 )
 
 NOP, NP1, NP2 = 0, 1, 2
-# NP2 at 5 m (problem.md §2): 1,277 m³/h and 229 kW, normalised by 2,000 m³/h and 400 kW.
+# NP2 at 5 m (reference): 1,277 m³/h and 229 kW, normalised by 2,000 m³/h and 400 kW.
 Q_NP2, KW_NP2 = 1277.0, 229.0
 PI1_NP2 = math.exp(1.0 / (-(Q_NP2 / 2000.0) / (KW_NP2 / 400.0)))
 PI2_NP2 = -math.exp(-1.0 / (KW_NP2 / 400.0))

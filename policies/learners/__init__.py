@@ -1,4 +1,4 @@
-"""Offline deep-RL learners of the DQN family on the LSTM Q-network (problem.md §5).
+"""Offline deep-RL learners of the DQN family on the LSTM Q-network (docs/training.md).
 
 ``DQN`` → ``DoubleDQN`` → ``BCQ`` (Double DQN plus an imitation mask), and ``REM`` on
 ``DQN`` with K heads; the imitation baselines ``BC`` → ``FBC`` (filtered BC) and ``TOPR``

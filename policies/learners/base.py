@@ -118,7 +118,7 @@ def _default_network() -> QNetworkConfig:
 
 @dataclass(frozen=True)
 class LearnerConfig:
-    """Settings shared by the DQN family; defaults from the SIMIL paper, Table 1 (problem.md §5).
+    """Settings shared by the DQN family; defaults from the SIMIL paper, Table 1 (docs/training.md).
 
     Parameters
     ----------

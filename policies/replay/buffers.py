@@ -14,7 +14,7 @@ The other strategies (:mod:`policies.replay.strategies`) are further subclasses 
 
 :class:`PrioritizedReplay`
     Proportional prioritized experience replay (Schaul et al. 2016, "Prioritized Experience
-    Replay", ICLR 2016: §3.3–3.4 and appendix B.2.1; problem.md §5: α 0.6, β 0.4 → 1).
+    Replay", ICLR 2016: §3.3–3.4 and appendix B.2.1; docs/training.md: α 0.6, β 0.4 → 1).
     Transition i of the N of the split has the priority
 
     .. math:: p_i = (|δ_i| + ε)^{α}
@@ -128,7 +128,7 @@ class Batch:
 
 @dataclass(frozen=True)
 class PERConfig:
-    """Prioritized replay's exponents (problem.md §5), for every prioritized strategy.
+    """Prioritized replay's exponents (docs/training.md), for every prioritized strategy.
 
     Parameters
     ----------

@@ -6,7 +6,7 @@ favoured end, ties sharing the mean of their ranks' :math:`r^{-α}`,
 :math:`P(i) = p_i / \\sum_k p_k`; proportional ones keep :math:`p_i` in a sum tree. All of
 them sample stratified (B equal segments of the total, one draw in each, see
 :mod:`policies.replay.buffers`), and, with importance sampling, weight the losses by
-:math:`w_i = (\\min_{j∈batch} P(j) / P(i))^{β}`, β annealed 0.4 → 1 (α 0.6: problem.md §5).
+:math:`w_i = (\\min_{j∈batch} P(j) / P(i))^{β}`, β annealed 0.4 → 1 (α 0.6: docs/training.md).
 
 From the batch-RL study of priority metrics (all with importance sampling):
 
