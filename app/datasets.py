@@ -35,6 +35,7 @@ LOG_SUFFIXES = (".csv", ".parquet")
 _PROBLEMS_KEPT = 100
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]")
 _MAX_NAME = 100
+_PARQUET_MAGIC = b"PAR1"
 
 
 def _days_per_split(dataset: Dataset) -> dict[str, int]:
@@ -84,17 +85,17 @@ def register_dataset(
     return row
 
 
-def _upload_name(filename: str | None) -> str:
-    """The upload's file name, safe on disk: its last part, plain characters, ≤ 100 long."""
+def _upload_name(filename: str | None, head: bytes) -> str:
+    """The upload's file name, safe on disk: its last part, plain characters, ≤ 100 long,
+    ending in .csv or .parquet. Any name is accepted (the OpenAPI document constrains
+    none): a name without either ending is read as Parquet when the file starts with
+    Parquet's magic bytes ``PAR1`` (``head``), as CSV otherwise."""
     name = PurePath((filename or "").replace("\\", "/")).name
     suffix = next((s for s in LOG_SUFFIXES if name.lower().endswith(s)), None)
+    stem = name if suffix is None else name[: -len(suffix)]
     if suffix is None:
-        raise FieldError(
-            "file",
-            f"file {name[:100] or '(no name)'!r}: a SCADA log must be a "
-            f"{' or '.join(LOG_SUFFIXES)} file (by its name)",
-        )
-    stem = _UNSAFE.sub("_", name[: -len(suffix)])[: _MAX_NAME - len(suffix)]
+        suffix = ".parquet" if head.startswith(_PARQUET_MAGIC) else ".csv"
+    stem = _UNSAFE.sub("_", stem)[: _MAX_NAME - len(suffix)]
     return f"{stem or 'log'}{suffix}"
 
 
@@ -117,10 +118,12 @@ def import_upload(
     Raises
     ------
     FieldError
-        On the field ``file`` for a bad name or any problem the importer finds (its
-        message names the lines); nothing is written then.
+        On the field ``file`` for any problem the importer finds (its message names the
+        lines); nothing is written then.
     """
-    log_name = _upload_name(filename)
+    head = upload.read(len(_PARQUET_MAGIC))
+    upload.seek(0)
+    log_name = _upload_name(filename, head)
     ident = new_id()
     scratch = settings.uploads_dir / ident
     target = settings.datasets_dir / ident

@@ -37,7 +37,7 @@ from policies.catalog import (
     evaluate_spec,
 )
 from policies.evaluation import RECORDED, EvalConfig
-from policies.mpc import is_mpc_spec, mpc_options
+from policies.mpc import FORECASTER_FILE, is_mpc_spec, mpc_options
 from simulator.dataset import MANIFEST_FILE, Dataset, read_dataset
 from simulator.errors import InputError
 from simulator.files import file_sha256
@@ -94,6 +94,23 @@ def _specs(session: Session, settings: Settings, request: ReportCreate) -> list[
     ]
 
 
+def _check_prerequisites(settings: Settings, dataset: DataSet, specs: list[str]) -> None:
+    """What a report's policies need beside their spec: an ``mpc`` that forecasts needs the
+    data set's forecaster (``pumpsched forecast train``); 422 on ``policies.<i>``."""
+    folder = settings.resolve(dataset.path)
+    for i, spec in enumerate(specs):
+        text = spec.removeprefix(SHIELD_PREFIX).strip()
+        if not is_mpc_spec(text) or "perfect" in mpc_options(text):
+            continue
+        if not (folder / FORECASTER_FILE).is_file():
+            field = f"policies.{i}"
+            raise FieldError(
+                field,
+                f"{field} {text!r}: data set {dataset.id!r} has no demand forecaster "
+                f"(train one with `pumpsched forecast train`), or use mpc:perfect",
+            )
+
+
 def _available_days(dataset: DataSet, period: str) -> int:
     counts = dataset.days_per_split
     return int(sum(counts.values())) if period == "all" else int(counts.get(period, 0))
@@ -102,10 +119,9 @@ def _available_days(dataset: DataSet, period: str) -> int:
 def submit_report(session: Session, settings: Settings, request: ReportCreate) -> Report:
     """Check ``request`` and queue it; :class:`FieldError` names the field at fault."""
     dataset = session.get(DataSet, request.dataset_id)
-    if dataset is None:
-        raise FieldError(
-            "dataset_id",
-            f"dataset_id {request.dataset_id!r}: no such data set (GET /v1/datasets lists them)",
+    if dataset is None:  # 404, as the OpenAPI document says
+        raise NotFoundError(
+            f"dataset_id {request.dataset_id!r}: no such data set (GET /v1/datasets lists them)"
         )
     available = _available_days(dataset, request.period)
     if available < 1:
@@ -120,6 +136,7 @@ def submit_report(session: Session, settings: Settings, request: ReportCreate) -
             f"holds {available} complete days; give at most {available}",
         )
     specs = _specs(session, settings, request)
+    _check_prerequisites(settings, dataset, specs)
     session.commit()  # loading the artifacts takes a while: not under SQLite's write lock
     names: dict[str, int] = {}
     for i, spec in enumerate(specs):

@@ -198,7 +198,6 @@ BAD_RUNS = [
     ({"reward": "pi3"}, ("body", "reward"), "reward 'pi3': expected one of pi1, pi2"),
     ({"replay": "rank"}, ("body", "replay"), "replay 'rank': expected one of uniform, per"),
     ({"foo": 1}, ("body", "foo"), "Extra inputs are not permitted"),
-    ({"dataset_id": "nope"}, ("body", "dataset_id"), "dataset_id 'nope': no such data set"),
     ({"eval_days": 8}, ("body", "eval_days"), "holds 7 complete days in its eval split"),
     ({"steps": None}, ("body", "steps"), "Input should be a valid integer"),
     ({"options": {"zzz": 1}}, ("body", "options"), "options: unknown 'zzz'; known: "),
@@ -313,12 +312,7 @@ def test_a_bad_log_is_422_naming_its_lines_and_writes_nothing(api, train_set):
 @pytest.mark.parametrize(
     ("filename", "form", "loc", "message"),
     [
-        (
-            "logs.txt",
-            {},
-            ("body", "file"),
-            "file 'logs.txt': a SCADA log must be a .csv or .parquet",
-        ),
+        ("logs.png", {}, ("body", "file"), "SCADA log logs.png.csv is empty"),
         ("logs.csv", {"max_gap_minutes": "0"}, ("body", "max_gap_minutes"), "greater than 0"),
         ("logs.csv", {"max_fill_minutes": "inf"}, ("body", "max_fill_minutes"), "finite number"),
         ("logs.csv", {"repair": "maybe"}, ("body", "repair"), "Input should be a valid boolean"),

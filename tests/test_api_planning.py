@@ -353,7 +353,6 @@ def test_a_queued_report_is_cancelled(api, dataset_id):
 def test_a_bad_report_is_422_naming_the_field_and_writes_nothing(api, dataset_id):
     base = {"dataset_id": dataset_id, "policies": ["operator"]}
     cases = [
-        ({"dataset_id": "nope"}, ("body", "dataset_id"), "no such data set"),
         ({"days": 8}, ("body", "days"), "holds 7 complete days; give at most 7"),
         ({"period": "test"}, ("body", "period"), "has no complete day in it"),
         ({"policies": ["operator", "nope"]}, ("body", "policies", "1"), "no such policy"),
@@ -366,6 +365,8 @@ def test_a_bad_report_is_422_naming_the_field_and_writes_nothing(api, dataset_id
     for change, loc, message in cases:
         found = errors_of(api.post("/v1/reports", json={**base, **change}))
         assert len(found) == 1 and found[0][0] == loc and message in found[0][1], found
+    unknown = api.post("/v1/reports", json={**base, "dataset_id": "nope"})  # as documented
+    assert unknown.status_code == 404 and "no such data set" in unknown.json()["detail"]
     assert count(api, Report) == 0
     assert not (api.settings.data_dir / "reports").exists()
 

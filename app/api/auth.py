@@ -6,7 +6,8 @@
 answers 401 at once for a missing, unknown or revoked key — the body is not read then. A
 known key is left in ``request.state.api_key`` for :func:`~app.api.deps.require`, which
 checks its role (403). A request for no route, or for a route that needs no key, passes
-unchecked (its 404 or 405 needs no key).
+unchecked (its 404 needs no key). A method a path does not have is a 405 whose ``Allow``
+header lists every method of the path (Starlette's lists those of one route only).
 """
 
 from __future__ import annotations
@@ -166,7 +167,15 @@ class ApiKeyMiddleware:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        route, _ = self.routes.match(route_path(scope), scope["method"])
+        route, allowed = self.routes.match(route_path(scope), scope["method"])
+        if route is None and allowed:  # a path of the API, a method it has not: 405
+            response = JSONResponse(
+                {"detail": f"method {scope['method']} not allowed here"},
+                status_code=405,
+                headers={"Allow": ", ".join(sorted(allowed))},
+            )
+            await response(scope, receive, send)
+            return
         if route is not None:
             scope[ROUTE_TEMPLATE_KEY] = route.path
         if route is None or not route.needs_key:

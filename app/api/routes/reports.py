@@ -46,7 +46,7 @@ def _json_errors(*codes: int) -> dict[int | str, dict[str, Any]]:
     "",
     status_code=status.HTTP_202_ACCEPTED,
     response_model=ReportOut,
-    responses=errors(400, 401, 403, 413),
+    responses=errors(400, 401, 403, 404, 413),
 )
 def create_report(
     body: ReportCreate, response: Response, session: WriteSessionDep, settings: SettingsDep,

@@ -30,7 +30,7 @@ RunId = Annotated[str, Path(min_length=1, max_length=64)]
     "",
     status_code=status.HTTP_202_ACCEPTED,
     response_model=TrainingRunOut,
-    responses=errors(400, 401, 403, 413),
+    responses=errors(400, 401, 403, 404, 413),
 )
 def create_training_run(
     body: TrainingRunCreate,

@@ -1,0 +1,99 @@
+"""Service hardening through the test client: the OpenAPI document and the behaviour agree
+(404 for an unknown data set, any upload name, 405 with every method), checks at
+submission, bodies (the key before the body, a short 422, the JSON limit), headers, scratch
+files and rate limits."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from service_support import Api, add_dataset, api_for, copy_dataset, scada_csv, settings_for
+
+from app.db import make_engine, upgrade
+from simulator.dataset import Dataset
+
+pytest_plugins = ["service_fixtures"]
+
+
+def _settings(tmp_path: Path, **overrides: object) -> Any:
+    settings = settings_for(tmp_path, f"sqlite:///{tmp_path / 'api.db'}", **overrides)
+    engine = make_engine(settings.database_url)
+    upgrade(engine)
+    engine.dispose()
+    return settings
+
+
+@pytest.fixture
+def api(tmp_path: Path) -> Iterator[Api]:
+    with api_for(_settings(tmp_path)) as client:
+        yield client
+
+
+@pytest.fixture
+def dataset_id(api: Api, train_set: Dataset, tmp_path: Path) -> str:
+    return add_dataset(api.settings, copy_dataset(train_set, tmp_path / "set"))
+
+
+# --------------------------------------------------------------------------- item 6
+def test_an_unknown_data_set_is_404_as_documented(api: Api) -> None:
+    run = api.post("/v1/training-runs", json={"dataset_id": "nope", "algo": "rem", "steps": 5})
+    assert run.status_code == 404 and "no such data set" in run.json()["detail"]
+    schema = api.get("/openapi.json", None).json()
+    for path in ("/v1/training-runs", "/v1/reports"):
+        assert "404" in schema["paths"][path]["post"]["responses"]
+
+
+def test_an_upload_of_any_name_is_imported(api: Api, train_set: Dataset) -> None:
+    body = scada_csv(train_set, 1)
+    answer = api.post("/v1/datasets", files={"file": ("export.png", body, "image/png")})
+    assert answer.status_code == 201, answer.text
+    assert answer.json()["name"] == "export.png"
+
+
+@pytest.mark.parametrize(
+    ("path", "methods"),
+    [
+        ("/v1/datasets", "GET, POST"),
+        ("/v1/policies", "GET"),
+        ("/v1/api-keys", "GET, POST"),
+        ("/v1/training-runs/x/cancel", "POST"),
+    ],
+)
+def test_a_method_a_path_lacks_is_405_listing_every_method(
+    api: Api, path: str, methods: str
+) -> None:
+    for method in ("OPTIONS", "PATCH", "DELETE"):
+        answer = api.client.request(method, path, headers=api.headers["admin"])
+        assert answer.status_code == 405, (method, answer.text)
+        assert answer.headers["allow"] == methods
+
+
+# --------------------------------------------------------------------------- item 7
+@pytest.mark.parametrize(
+    ("change", "loc", "message"),
+    [
+        ({"options": {"k_candidates": [10**9]}}, ("body", "options", "k_candidates"), "at most"),
+        ({"options": {"k_days": 10**9}}, ("body", "options", "k_days"), "at most"),
+    ],
+)
+def test_option_ranges_are_checked_at_submission(
+    api: Api, dataset_id: str, change: dict[str, Any], loc: tuple[str, ...], message: str
+) -> None:
+    body = {"dataset_id": dataset_id, "algo": "simil-rem", "steps": 1, **change}
+    answer = api.post("/v1/training-runs", json=body)
+    assert answer.status_code == 422, answer.text
+    found = [(tuple(e["loc"]), e["msg"]) for e in answer.json()["detail"]]
+    assert len(found) == 1 and found[0][0] == loc and message in found[0][1], found
+    assert api.get("/v1/training-runs").json()["total"] == 0
+
+
+def test_a_report_with_mpc_and_no_forecaster_is_422(api: Api, dataset_id: str) -> None:
+    body = {"dataset_id": dataset_id, "policies": ["mpc"]}
+    answer = api.post("/v1/reports", json=body)
+    assert answer.status_code == 422, answer.text
+    error = answer.json()["detail"][0]
+    assert error["loc"] == ["body", "policies", "0"] and "forecaster" in error["msg"]
+    assert api.get("/v1/reports").json()["total"] == 0
