@@ -7,6 +7,7 @@ interactive docs at ``/docs``.
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 from collections.abc import AsyncIterator
@@ -14,6 +15,7 @@ from contextlib import asynccontextmanager
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
+import anyio
 from fastapi import FastAPI, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
@@ -56,37 +58,97 @@ def _version() -> str:
 
 
 class BodyLimitMiddleware:
-    """413, before the application runs, for a request body larger than ``max_bytes``.
+    """413, before the application runs, for a request body larger than its limit, and 408
+    for a body that stalls.
 
-    A body with a ``Content-Length`` is judged by it, unread; a chunked one is read (up
-    to ``max_bytes``, in memory) before the application sees it.
+    The limit is ``max_upload_bytes`` on the upload paths (``POST /v1/datasets``) and
+    ``max_json_bytes`` everywhere else. A body with a ``Content-Length`` is judged by it,
+    unread; a chunked one is read (up to the limit, in memory) before the application
+    sees it. Each part of a body must arrive within ``read_timeout`` seconds of the last:
+    else the answer is 408 and the connection is closed (uvicorn itself waits forever).
     """
 
-    def __init__(self, app: ASGIApp, max_bytes: int) -> None:
+    def __init__(
+        self,
+        app: ASGIApp,
+        max_bytes: int,
+        max_json_bytes: int | None = None,
+        upload_paths: tuple[str, ...] = ("/v1/datasets",),
+        read_timeout: float | None = None,
+    ) -> None:
         self.app = app
         self.max_bytes = max_bytes
+        self.max_json_bytes = max_json_bytes if max_json_bytes is not None else max_bytes
+        self.upload_paths = upload_paths
+        self.read_timeout = read_timeout
 
-    async def _refuse(self, scope: Scope, receive: Receive, send: Send, size: str) -> None:
-        response = JSONResponse(
-            {
-                "detail": f"request body (the uploaded file) of {size} bytes is larger than "
-                f"the limit of {self.max_bytes:,} bytes (PUMPSCHED_MAX_UPLOAD_BYTES); split the "
-                "log"
-            },
-            status_code=413,
-        )
+    def _limit(self, scope: Scope) -> tuple[int, str]:
+        if scope.get("path", "") in self.upload_paths:
+            return self.max_bytes, "upload"
+        return self.max_json_bytes, "json"
+
+    async def _refuse(
+        self, scope: Scope, receive: Receive, send: Send, size: str, limit: tuple[int, str]
+    ) -> None:
+        if limit[1] == "upload":
+            detail = (
+                f"request body (the uploaded file) of {size} bytes is larger than the limit "
+                f"of {limit[0]:,} bytes (PUMPSCHED_MAX_UPLOAD_BYTES); split the log"
+            )
+        else:
+            detail = (
+                f"request body of {size} bytes is larger than the limit of {limit[0]:,} "
+                "bytes (PUMPSCHED_MAX_JSON_BYTES)"
+            )
+        response = JSONResponse({"detail": detail}, status_code=413)
         await response(scope, receive, send)
+
+    def _timed(self, receive: Receive, send: Send) -> tuple[Receive, Send]:
+        """``receive`` with the read timeout (a 408 sent, then a disconnect), and a
+        ``send`` that drops what the application sends after that 408."""
+        if self.read_timeout is None:
+            return receive, send
+        timeout = self.read_timeout
+        answered = False
+
+        async def timed_receive() -> Message:
+            nonlocal answered
+            if answered:
+                return {"type": "http.disconnect"}
+            with anyio.move_on_after(timeout) as scope:
+                message = await receive()
+            if not scope.cancelled_caught:
+                return message
+            answered = True
+            await send(
+                {
+                    "type": "http.response.start",
+                    "status": 408,
+                    "headers": [(b"content-type", b"application/json"), (b"connection", b"close")],
+                }
+            )
+            detail = f'{{"detail": "request body not received within {timeout:g} s"}}'
+            await send({"type": "http.response.body", "body": detail.encode()})
+            return {"type": "http.disconnect"}
+
+        async def guarded_send(message: Message) -> None:
+            if not answered:
+                await send(message)
+
+        return timed_receive, guarded_send
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         """Refuse a too-large request, or pass it on."""
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
+        limit = self._limit(scope)
+        receive, send = self._timed(receive, send)
         headers = Headers(scope=scope)
         length = headers.get("content-length", "")
         if length.isdigit():
-            if int(length) > self.max_bytes:
-                await self._refuse(scope, receive, send, f"{int(length):,}")
+            if int(length) > limit[0]:
+                await self._refuse(scope, receive, send, f"{int(length):,}", limit)
                 return
             await self.app(scope, receive, send)
             return
@@ -97,12 +159,12 @@ class BodyLimitMiddleware:
         total = 0
         while True:
             message = await receive()
-            if message["type"] != "http.request":  # the client went away
+            if message["type"] != "http.request":  # the client went away (or timed out)
                 return
             chunks.append(message.get("body", b""))
             total += len(chunks[-1])
-            if total > self.max_bytes:
-                await self._refuse(scope, receive, send, f"more than {self.max_bytes:,}")
+            if total > limit[0]:
+                await self._refuse(scope, receive, send, f"more than {limit[0]:,}", limit)
                 return
             if not message.get("more_body", False):
                 break
@@ -112,6 +174,10 @@ class BodyLimitMiddleware:
             return body.pop() if body else await receive()
 
         await self.app(scope, replay, send)
+
+
+#: Characters of a request's input a 422 echoes back at most (per error).
+ECHO_CHARACTERS = 200
 
 
 def _json_safe_errors(value: Any) -> Any:  # noqa: ANN401 - any JSON-like data
@@ -126,9 +192,26 @@ def _json_safe_errors(value: Any) -> Any:  # noqa: ANN401 - any JSON-like data
     return value
 
 
+def _short_input(value: Any) -> Any:  # noqa: ANN401 - any JSON-like data
+    """The input an error echoes, or the start of its JSON text (cut with …) when long."""
+    text = json.dumps(value, ensure_ascii=False, default=str)
+    if len(text) <= ECHO_CHARACTERS:
+        return value
+    return text[:ECHO_CHARACTERS] + "…"
+
+
 def _validation_error(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, RequestValidationError)
-    errors = _json_safe_errors(jsonable_encoder(exc.errors()))
+    errors = []
+    for error in exc.errors():
+        error = dict(error)
+        if "input" in error:
+            error["input"] = _short_input(_json_safe_errors(jsonable_encoder(error["input"])))
+        if isinstance(error.get("msg"), str) and len(error["msg"]) > 2 * ECHO_CHARACTERS:
+            error["msg"] = error["msg"][: 2 * ECHO_CHARACTERS] + "…"
+        if len(str(error.get("ctx", ""))) > ECHO_CHARACTERS:
+            error.pop("ctx")
+        errors.append(_json_safe_errors(jsonable_encoder(error)))
     return JSONResponse({"detail": errors}, status_code=422)
 
 
@@ -211,7 +294,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.add_exception_handler(InputError, _input_error)
     app.add_exception_handler(NotFoundError, _not_found)
     app.add_exception_handler(ConflictError, _conflict)
-    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_upload_bytes)
+    app.add_middleware(
+        BodyLimitMiddleware,
+        max_bytes=settings.max_upload_bytes,
+        max_json_bytes=settings.max_json_bytes,
+        read_timeout=settings.read_timeout_seconds,
+    )
     # The key is checked before anything reads the body (BodyLimitMiddleware reads a
     # chunked one).
     app.add_middleware(

@@ -113,9 +113,19 @@ _FORECAST = (
 )
 
 
+#: Most values of a tariff object's array (a year and a day of hourly prices).
+MAX_TARIFF_VALUES = 366 * 24
+
+
 def _tariff_object(value: dict[str, Any] | None) -> dict[str, Any] | None:
-    """A tariff object is what :meth:`Tariff.from_dict` reads (checked here: a 422)."""
+    """A tariff object is what :meth:`Tariff.from_dict` reads (checked here: a 422); its
+    arrays hold at most :data:`MAX_TARIFF_VALUES` values."""
     if value is not None:
+        for name, item in value.items():
+            if isinstance(item, list | dict) and len(item) > MAX_TARIFF_VALUES:
+                raise ValueError(
+                    f"tariff.{name}: {len(item):,} values, at most {MAX_TARIFF_VALUES:,}"
+                )
         try:
             Tariff.from_dict(value)
         except InputError as exc:

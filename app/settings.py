@@ -13,7 +13,12 @@ variable                        meaning                                      def
 ``PUMPSCHED_KEY_SECRET``        secret of the keys' HMAC-SHA-256 (≥ 32       data dir +
                                 characters); unset: generated on the first   ``/key_secret``
                                 start and kept in the data dir (mode 0600)
-``PUMPSCHED_MAX_UPLOAD_BYTES``  largest request body (a SCADA upload), bytes 128 MiB
+``PUMPSCHED_MAX_UPLOAD_BYTES``  largest SCADA upload (``POST /v1/datasets``), 128 MiB
+                                bytes
+``PUMPSCHED_MAX_JSON_BYTES``    largest body of every other request, bytes   1 MiB
+``PUMPSCHED_READ_TIMEOUT_SECONDS`` a body that stalls this long between two  15.0
+                                parts is answered 408 and the connection
+                                closed
 ``PUMPSCHED_WORKERS``           worker processes ``serve`` embeds            1
 ``PUMPSCHED_HEARTBEAT_SECONDS`` seconds between a running job's writes of    1.0
                                 progress and heartbeat
@@ -75,6 +80,15 @@ class Settings(BaseSettings):
     )
     max_upload_bytes: int = Field(
         default=128 * _MIB, ge=1, description="largest request body (bytes)"
+    )
+    max_json_bytes: int = Field(
+        default=_MIB, ge=1, description="largest request body of every other route (bytes)"
+    )
+    read_timeout_seconds: float = Field(
+        default=15.0,
+        gt=0,
+        le=3600,
+        description="a request body that stalls this long (s) between two parts gets a 408",
     )
     workers: int = Field(default=1, ge=0, le=64, description="worker processes `serve` embeds")
     heartbeat_seconds: float = Field(

@@ -5,14 +5,17 @@ files and rate limits."""
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import anyio
 import pytest
 from service_support import Api, add_dataset, api_for, copy_dataset, scada_csv, settings_for
 
 from app.db import make_engine, upgrade
+from app.main import BodyLimitMiddleware
 from simulator.dataset import Dataset
 
 pytest_plugins = ["service_fixtures"]
@@ -97,3 +100,68 @@ def test_a_report_with_mpc_and_no_forecaster_is_422(api: Api, dataset_id: str) -
     error = answer.json()["detail"][0]
     assert error["loc"] == ["body", "policies", "0"] and "forecaster" in error["msg"]
     assert api.get("/v1/reports").json()["total"] == 0
+
+
+# --------------------------------------------------------------------------- item 3
+def test_a_422_does_not_echo_a_large_input(api: Api) -> None:
+    huge = "x" * 2_000_000
+    answer = api.post("/v1/api-keys", json={"role": "admin", "name": huge})
+    assert answer.status_code == 413  # beyond the JSON limit: refused unread
+    big = "x" * 500_000
+    answer = api.post("/v1/api-keys", json={"role": big})
+    assert answer.status_code == 422
+    assert len(answer.content) < 5_000, len(answer.content)
+    assert "…" in json.dumps(answer.json()["detail"][0]["input"], ensure_ascii=False)
+
+
+def test_the_json_limit_is_far_below_the_upload_limit(tmp_path: Path) -> None:
+    settings = _settings(tmp_path)
+    assert settings.max_json_bytes * 16 <= settings.max_upload_bytes
+
+
+def test_a_tariff_series_has_a_length_limit(api: Api) -> None:
+    series = [[f"2024-06-01T{h % 24:02d}:00", 80.0] for h in range(20_000)]
+    body = {
+        "start": "2024-06-01T00:00:00",
+        "initial_level_m": 5.0,
+        "horizon_hours": 1,
+        "policy": "operator",
+        "tariff": {"kind": "series", "prices_eur_mwh": series},
+    }
+    answer = api.post("/v1/schedules", "operate", json=body)
+    assert answer.status_code == 422, answer.text[:300]
+    assert "at most" in answer.json()["detail"][0]["msg"]
+
+
+def test_the_key_is_checked_before_the_body(api: Api) -> None:
+    def never() -> Iterator[bytes]:  # a body that would fail the test if it were read
+        raise AssertionError("the body was read")
+        yield b""
+
+    answer = api.client.post(
+        "/v1/training-runs",
+        content=never(),
+        headers={"content-type": "application/json", "content-length": "1000"},
+    )
+    assert answer.status_code == 401
+
+
+def test_a_body_that_never_comes_is_408_after_the_read_timeout() -> None:
+    sent: list[dict[str, Any]] = []
+    seen: list[str] = []
+
+    async def app(scope: Any, receive: Any, send: Any) -> None:
+        seen.append((await receive())["type"])
+
+    async def never() -> dict[str, Any]:
+        await anyio.sleep(3600)
+        return {}
+
+    async def send(message: dict[str, Any]) -> None:
+        sent.append(message)
+
+    middleware = BodyLimitMiddleware(app, 10**6, read_timeout=0.2)
+    scope = {"type": "http", "path": "/v1/training-runs", "headers": [(b"content-length", b"9")]}
+    anyio.run(middleware, scope, never, send)
+    assert sent[0]["status"] == 408 and seen == ["http.disconnect"]
+    assert (b"connection", b"close") in sent[0]["headers"]

@@ -14,7 +14,7 @@ _MEANING = {
     403: "the API key's role is too low for this route",
     404: "no such resource",
     409: "the resource's state does not allow it",
-    413: "request body larger than PUMPSCHED_MAX_UPLOAD_BYTES",
+    413: "request body larger than PUMPSCHED_MAX_JSON_BYTES (an upload: _MAX_UPLOAD_BYTES)",
 }
 
 
