@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -238,9 +239,11 @@ def _conflict(request: Request, exc: Exception) -> JSONResponse:
 
 
 def _start_up(sessions: sessionmaker[Session], settings: Settings, cache: PolicyCache) -> None:
-    """Register the shipped default policy (:func:`app.plans.ensure_default_policy`) and
-    load it, with the pump model, before the first request; a database not migrated yet
-    or a broken artifact only leaves the default unloaded (said on stderr)."""
+    """Empty the uploads' scratch folder (what an import killed mid-way left), register the
+    shipped default policy (:func:`app.plans.ensure_default_policy`) and load it, with the
+    pump model, before the first request; a database not migrated yet or a broken artifact
+    only leaves the default unloaded (said on stderr)."""
+    shutil.rmtree(settings.uploads_dir, ignore_errors=True)
     try:
         with sessions() as session:
             warm_up(session, settings, cache)

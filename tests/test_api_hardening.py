@@ -165,3 +165,16 @@ def test_a_body_that_never_comes_is_408_after_the_read_timeout() -> None:
     anyio.run(middleware, scope, never, send)
     assert sent[0]["status"] == 408 and seen == ["http.disconnect"]
     assert (b"connection", b"close") in sent[0]["headers"]
+
+
+# --------------------------------------------------------------------------- item 10
+def test_scratch_files_go_after_an_import_and_at_start_up(tmp_path: Path) -> None:
+    settings = _settings(tmp_path)
+    left = settings.uploads_dir / "0123" / "log.csv"  # what a killed import left
+    left.parent.mkdir(parents=True)
+    left.write_text("timestamp\n")
+    with api_for(settings) as api:
+        assert not settings.uploads_dir.exists() or not any(settings.uploads_dir.iterdir())
+        bad = api.post("/v1/datasets", files={"file": ("x.csv", b"timestamp\n1\n", "text/csv")})
+        assert bad.status_code == 422
+        assert not any(settings.uploads_dir.iterdir())
