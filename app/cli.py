@@ -370,6 +370,7 @@ def _eval_setup(args: argparse.Namespace) -> tuple[Dataset, Any, range | None]:
 
 _EVAL_COLUMNS = (
     ("policy", "policy", "<24", "{}"),
+    ("limits", "limits", "<6", "{}"),
     ("days", "days", ">4", "{}"),
     ("corrected_energy_kwh", "energy kWh", ">11", "{:,.0f}"),
     ("corrected_cost_eur", "cost €", ">9", "{:,.0f}"),
@@ -385,14 +386,43 @@ _EVAL_COLUMNS = (
 
 
 def _print_totals(totals: list[dict[str, Any]]) -> None:
+    from policies.evaluation import is_safe
+
     print("  ".join(f"{title:{align}}" for _, title, align, _ in _EVAL_COLUMNS))
     for row in totals:
+        row = {**row, "limits": "kept" if is_safe(row) else "BROKEN"}
         cells = []
         for key, _, align, fmt in _EVAL_COLUMNS:
             value = row.get(key)
             text = "—" if value is None else fmt.format(value)
             cells.append(f"{text:{align}}")
         print("  ".join(cells))
+
+
+#: Raw energy this far below the record (%) means the tank was drained, not that
+#: electricity was saved: the CLI warns.
+DRAINED_RAW_PCT = -50.0
+
+
+def _warn_drained(totals: list[dict[str, Any]]) -> None:
+    """A warning on stderr for every policy that broke the limits or drained the tank."""
+    for row in totals:
+        raw = row.get("raw_energy_vs_recorded_pct")
+        if raw is not None and raw < DRAINED_RAW_PCT:
+            print(
+                f"warning: {row['policy']} used {raw:+.2f} % raw energy against the record: "
+                "it drained the tank rather than saving electricity (compare the corrected "
+                "figure, and the violating days)",
+                file=sys.stderr,
+            )
+        if row.get("violating_days"):
+            print(
+                f"warning: {row['policy']} is unsafe: it broke the tank's limits on "
+                f"{row['violating_days']} days ({row['minutes_below_safety']:,.0f} min below "
+                f"the safety level, {row['minutes_overflow']:,.0f} min overflowing); serve "
+                "it only behind the shield (shield:SPEC)",
+                file=sys.stderr,
+            )
 
 
 def _evaluate(args: argparse.Namespace) -> None:
@@ -415,6 +445,7 @@ def _evaluate(args: argparse.Namespace) -> None:
         print(json.dumps(json_safe(totals), indent=2))
         return
     _print_totals(totals)
+    _warn_drained(totals)
     first = totals[0]
     print(
         f"{first['split'] or 'all'} period, {first['days']} days; energy corrected for the "
@@ -424,9 +455,10 @@ def _evaluate(args: argparse.Namespace) -> None:
 
 
 def _report(args: argparse.Namespace) -> None:
-    from app.reports import PolicyResult, write_report
+    from app.reports import PolicyResult, check_report_directory, write_report
     from policies.catalog import OPTIMUM, evaluate_optimum, evaluate_spec
 
+    check_report_directory(args.out, args.overwrite)  # before any evaluation
     dataset, config, days = _eval_setup(args)
     results = []
     for spec in args.policies:
@@ -441,6 +473,7 @@ def _report(args: argparse.Namespace) -> None:
         print(json.dumps(json_safe(summary), indent=2))
         return
     _print_totals([summary["policies"][r.name] for r in results])
+    _warn_drained([summary["policies"][r.name] for r in results])
     if optimum is not None:
         o = summary["optimum"]
         print(f"optimum: {o['energy_kwh']:,.0f} kWh ({o['raw_energy_vs_recorded_pct']:+.2f} % vs "

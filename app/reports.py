@@ -4,8 +4,10 @@
 policies over one period, with their provenance, and writes into a new directory
 
 ``report.json``
-    every total of every policy, the gap to the optimum, the per-algorithm table (mean ±
-    std over seeds), the best policy's action shares and the paper's Tables 2 and 3;
+    every total of every policy with its ``safe`` flag (:func:`is_safe`: no day broke the
+    tank's limits), the gap to the optimum, the per-algorithm table (mean ± std over
+    seeds), the best learned policy unshielded and the best behind the shield (each by
+    :func:`best_policy`), the best policy's action shares and the paper's Tables 2 and 3;
 ``report.html``
     one self-contained page (charts embedded, nothing fetched) with those tables;
 ``charts/*.png``
@@ -38,7 +40,8 @@ matplotlib.use("Agg")  # files only, no display
 import matplotlib.pyplot as plt
 import numpy as np
 
-from policies.evaluation import Evaluation
+from policies.catalog import SHIELD_PREFIX
+from policies.evaluation import Evaluation, is_safe
 from simulator.errors import InputError
 from simulator.files import json_safe
 
@@ -136,6 +139,7 @@ def report_summary(
             "reward": r.reward,
             "seed": r.seed,
             **totals,
+            "safe": is_safe(totals),
         }
         if optimum is not None:
             lowest = optimum.days["energy_kwh"].to_numpy()
@@ -169,6 +173,8 @@ def report_summary(
         table_2.append(row)
     learned = [r for r in results if r.algo is not None]
     best = best_policy({r.name: policies[r.name] for r in learned})
+    bare = [r for r in learned if not r.name.startswith(SHIELD_PREFIX)]
+    behind = [r for r in learned if r.name.startswith(SHIELD_PREFIX)]
     summary: dict[str, Any] = {
         "period": results[0].evaluation.split,
         "days": len(dates),
@@ -176,6 +182,8 @@ def report_summary(
         "last_day": dates[-1],
         "policies": policies,
         "table_2_energy_vs_real_world": table_2,
+        "best_unshielded": best_policy({r.name: policies[r.name] for r in bare}),
+        "best_behind_the_shield": best_policy({r.name: policies[r.name] for r in behind}),
         "table_3_action_shares_pct": {
             "best_policy": best,
             "ours": {
@@ -294,6 +302,7 @@ def _page(summary: Mapping[str, Any], folder: Path, title: str) -> str:
         [
             "policy",
             "source",
+            "limits",
             "energy kWh (corrected)",
             *(["cost € (corrected)"] if has_cost else []),
             "vs real world %",
@@ -311,6 +320,7 @@ def _page(summary: Mapping[str, Any], folder: Path, title: str) -> str:
             [
                 name,
                 p["source"],
+                "kept" if p["safe"] else "UNSAFE: broken",
                 p["corrected_energy_kwh"],
                 *([p.get("corrected_cost_eur")] if has_cost else []),
                 p["energy_vs_recorded_pct"],
@@ -371,7 +381,9 @@ compares it with the recorded operation of the same days.</p>
 <h2>Policies</h2>{overview}
 <h2>Energy vs real world by algorithm (the paper's Table 2)</h2>{table_2}
 <h2>Action shares (the paper's Table 3)</h2>
-<p>Best policy: {_fmt(shares["best_policy"])}.</p>{table_3}
+<p>Best learned policy unshielded: {_fmt(summary["best_unshielded"])}; best behind the
+safety shield: {_fmt(summary["best_behind_the_shield"])} (fewest days that break a limit,
+then least energy; the table's policy: {_fmt(shares["best_policy"])}).</p>{table_3}
 <h2>Charts</h2>{charts}
 </body></html>
 """
@@ -389,6 +401,17 @@ def best_policy(figures: Mapping[str, Mapping[str, Any]]) -> str | None:
     )
 
 
+def check_report_directory(out_dir: str | Path, overwrite: bool = False) -> Path:
+    """``out_dir`` as a place a report may be written (absent, empty, or replaced with
+    ``overwrite``), else :class:`InputError`; checked before the evaluations, too."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out} exists and is not a directory")
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        raise InputError(f"--out {out} is not empty (use --overwrite, or another directory)")
+    return out
+
+
 def write_report(
     results: Sequence[PolicyResult],
     out_dir: str | Path,
@@ -404,9 +427,7 @@ def write_report(
         If ``out_dir`` exists and is not empty (unless ``overwrite``), or on the problems
         :func:`report_summary` names. Nothing is left behind on error.
     """
-    out = Path(out_dir)
-    if out.exists() and any(out.iterdir()) and not overwrite:
-        raise InputError(f"--out {out} is not empty (use --overwrite, or another directory)")
+    out = check_report_directory(out_dir, overwrite)
     summary = report_summary(results, optimum)
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{out.name}-", dir=out.parent))

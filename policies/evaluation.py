@@ -16,7 +16,7 @@ periodically (raw energy).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
@@ -39,6 +39,7 @@ __all__ = [
     "Evaluation",
     "Policy",
     "evaluate",
+    "is_safe",
     "rollout",
 ]
 
@@ -367,3 +368,10 @@ def evaluate(
         columns["cost_eur"] = cost
         columns["corrected_cost_eur"] = cost + stored * refill * prices.min(axis=1)
     return Evaluation(label, config.split, pd.DataFrame(columns), seconds, levels, taken)
+
+
+def is_safe(totals: Mapping[str, Any]) -> bool:
+    """Whether an evaluation kept the tank's limits on every day: no minute below the
+    safety level and none overflowing (``violating_days`` = 0 in :meth:`Evaluation.totals`).
+    The water-quality condition is reported beside it and does not make a policy unsafe."""
+    return int(totals["violating_days"]) == 0

@@ -101,3 +101,51 @@ def test_the_best_policy_breaks_the_fewest_limits_then_uses_the_least_energy():
     assert best_policy({"a": never_pumps, "b": figures(5, 8.8), "c": figures(14, 9.1)}) == "b"
     assert best_policy({"a": never_pumps, "b": figures(0, 2.0), "c": figures(0, -1.5)}) == "c"
     assert best_policy({}) is None
+
+
+def test_unsafe_policies_are_flagged_and_the_best_is_given_per_shielding(
+    generated, tmp_path, capsys
+):
+    from app.cli import _warn_drained
+
+    def never_pumps(obs):
+        return np.zeros(len(obs), dtype=np.int64)
+
+    drained = evaluate(never_pumps, generated, TRAIN, days=DAYS, name="rem-energy-s0")
+    shielded = evaluate(RECORDED, generated, TRAIN, days=DAYS, name="shield:rem-energy-s0")
+    results = [
+        PolicyResult(evaluate(RECORDED, generated, TRAIN, days=DAYS), "recorded"),
+        PolicyResult(drained, "a.pt", algo="rem", reward="energy", seed=0),
+        PolicyResult(shielded, "shield:a.pt", algo="rem", reward="energy", seed=0),
+    ]
+    summary = write_report(results, tmp_path / "report")
+    policies = summary["policies"]
+    assert policies["rem-energy-s0"]["violating_days"] == 2
+    assert policies["rem-energy-s0"]["safe"] is False
+    assert policies["shield:rem-energy-s0"]["safe"] is True and policies["recorded"]["safe"]
+    assert summary["best_unshielded"] == "rem-energy-s0"
+    assert summary["best_behind_the_shield"] == "shield:rem-energy-s0"
+    page = (tmp_path / "report" / "report.html").read_text()
+    assert "UNSAFE: broken" in page
+    assert "Best learned policy unshielded: rem-energy-s0" in page
+    _warn_drained([policies[r.name] for r in results])
+    err = capsys.readouterr().err
+    assert "warning: rem-energy-s0 used -100.00 % raw energy against the record" in err
+    assert "warning: rem-energy-s0 is unsafe: it broke the tank's limits on 2 days" in err
+    assert "warning: recorded" not in err and "warning: shield:" not in err
+
+
+def test_report_refuses_a_full_folder_before_evaluating(generated, tmp_path, monkeypatch, capsys):
+    import app.cli as cli
+    import policies.catalog
+
+    def never(*args, **kwargs):
+        raise AssertionError("evaluated although --out was refused")
+
+    monkeypatch.setattr(policies.catalog, "evaluate_spec", never)
+    (tmp_path / "old.txt").write_text("keep")
+    code = cli.main(["report", "--policies", "recorded", "--data", str(generated.path),
+                     "--period", "train", "--out", str(tmp_path)])  # fmt: skip
+    assert code == cli.EXIT_INPUT
+    assert "is not empty (use --overwrite" in capsys.readouterr().err
+    assert (tmp_path / "old.txt").read_text() == "keep"
