@@ -27,6 +27,7 @@ nav:
   - The objective problem: objective.md
   - The service: service.md
   - The REST API: api.md
+  - Security and limits: security.md
   - The engine: engine.md
   - The command line: cli.md
   - Benchmarks: benchmarks.md
