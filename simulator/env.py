@@ -80,9 +80,7 @@ class EnvConfig:
 DataSource = Dataset | pd.DataFrame | str | Path | None
 
 
-def complete_day_starts(
-    frame: pd.DataFrame, split: str | None, config: ProblemConfig
-) -> list[int]:
+def complete_day_starts(frame: pd.DataFrame, split: str | None, config: ProblemConfig) -> list[int]:
     """Row indices of the 00:00 rows that begin a complete operating day of ``split``
     (``None``: any split): ``config.episode_steps`` rows, one step apart, to 23:59."""
     if split is not None and split not in SPLITS:
