@@ -30,7 +30,7 @@ from policies.planning import MAX_DEMAND_M3H, MAX_HISTORY_STEPS, MAX_HORIZON_HOU
 from simulator.errors import InputError
 from simulator.network import NOP, NetworkConfig, TankConfig
 from simulator.scada import ImportConfig
-from simulator.tariff import Tariff
+from simulator.tariff import Tariff, parse_tariff
 
 __all__ = [
     "ACTIONS",
@@ -117,9 +117,22 @@ _FORECAST = (
 MAX_TARIFF_VALUES = 366 * 24
 
 
-def _tariff_object(value: dict[str, Any] | None) -> dict[str, Any] | None:
+def _tariff_object(value: dict[str, Any] | str | None) -> dict[str, Any] | None:
     """A tariff object is what :meth:`Tariff.from_dict` reads (checked here: a 422); its
-    arrays hold at most :data:`MAX_TARIFF_VALUES` values."""
+    arrays hold at most :data:`MAX_TARIFF_VALUES` values. A string is a spec as the
+    command line takes it (``tou``, ``flat:0.25``, ``tou:P0,…,P23``;
+    :func:`simulator.tariff.parse_tariff`), turned into its object; ``series:`` is refused
+    here, since it names a file on the server."""
+    if isinstance(value, str):
+        if value.strip().lower().startswith("series:"):
+            raise ValueError(
+                "tariff 'series:…' names a file on the server: send the prices instead, as "
+                '{"kind": "series", "prices_eur_mwh": [["2024-06-03T00:00", 81.2], …]}'
+            )
+        try:
+            return parse_tariff(value).as_dict()
+        except InputError as exc:
+            raise ValueError(str(exc)) from None
     if value is not None:
         for name, item in value.items():
             if isinstance(item, list | dict) and len(item) > MAX_TARIFF_VALUES:
@@ -135,15 +148,16 @@ def _tariff_object(value: dict[str, Any] | None) -> dict[str, Any] | None:
 
 #: ``tariff``: a tariff object, as :meth:`simulator.tariff.Tariff.as_dict` writes it.
 TariffObject = Annotated[
-    dict[str, Any] | None,
+    dict[str, Any] | str | None,
     AfterValidator(_tariff_object),
     Field(
         default=None,
         description='the price of electricity: {"kind": "flat", "eur_kwh": 0.25}, {"kind": '
         '"tou", "table_eur_kwh": [24 or 7×24 €/kWh, Monday first]} or {"kind": "series", '
-        '"prices_eur_mwh": [["2024-06-03T00:00", 81.2], …]} (hourly €/MWh); instead of '
-        "tariff_eur_kwh",
-        examples=[{"kind": "flat", "eur_kwh": 0.25}],
+        '"prices_eur_mwh": [["2024-06-03T00:00", 81.2], …]} (hourly €/MWh), or the '
+        'command line\'s spec string: "tou" (the default day/night tariff), "flat:0.25", '
+        '"tou:P0,…,P23"; instead of tariff_eur_kwh',
+        examples=[{"kind": "flat", "eur_kwh": 0.25}, "tou"],
     ),
 ]
 
@@ -178,7 +192,7 @@ class _TariffIn(BaseModel):
 
     def checked_tariff(self) -> Tariff | None:
         """The request's tariff, or ``None``."""
-        if self.tariff is not None:
+        if isinstance(self.tariff, dict):  # a spec string was turned into its object
             return Tariff.from_dict(self.tariff)
         if self.tariff_eur_kwh is not None:
             return Tariff.time_of_use(self.tariff_eur_kwh)

@@ -402,5 +402,17 @@ def test_mpc_schedules_with_a_tariff_object_and_the_services_forecaster(api, gen
     assert any("did you give €/MWh" in m for _, m in errors_of(refused))
     both = api.post("/v1/schedules", "operate", json={**body, "tariff_eur_kwh": [0.2] * 24})
     assert any("not both" in m for _, m in errors_of(both))
+    # the command line's spec strings work in the API too; a server file does not
+    spec = api.post("/v1/schedules", "operate", json={**body, "policy": "operator",
+                                                      "tariff": "tou"})  # fmt: skip
+    assert spec.status_code == 201, spec.text
+    assert spec.json()["cost"] > 0.1 * spec.json()["energy_kwh"]
+    flat = api.post("/v1/schedules", "operate", json={**body, "policy": "operator",
+                                                      "tariff": "flat:0.25"})  # fmt: skip
+    assert flat.json()["cost"] == pytest.approx(0.25 * flat.json()["energy_kwh"], rel=1e-6)
+    series = api.post("/v1/schedules", "operate", json={**body, "tariff": "series:/etc/hosts"})
+    assert any("names a file on the server" in m for _, m in errors_of(series))
+    bad = api.post("/v1/schedules", "operate", json={**body, "tariff": "flat:cheap"})
+    assert bad.status_code == 422 and any("flat:cheap" in m for _, m in errors_of(bad))
     unknown = api.post("/v1/schedules", "operate", json={**body, "policy": "mpc:hourly"})
     assert any("unknown mpc option" in m for _, m in errors_of(unknown))
