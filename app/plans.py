@@ -35,6 +35,7 @@ from app import crud
 from app.artifacts import json_safe, register_policy
 from app.errors import ConflictError, FieldError, NotFoundError
 from app.models import Policy, Schedule
+from app.schemas import evaluation_is_safe
 from app.schemas_planning import RecommendationCreate, ScheduleCreate
 from app.settings import Settings
 from policies.catalog import OPERATOR, OPTIMUM, SHIELD_PREFIX
@@ -190,6 +191,17 @@ class ResolvedPolicy:
     policy_id: str | None
     sha256: str | None
     default: bool
+    #: The policy's registered evaluation broke the tank's limits: served only shielded.
+    unsafe: bool = False
+
+
+def _unsafe_refusal(ref: str) -> FieldError:
+    return FieldError(
+        "shield",
+        f"policy {ref!r} is unsafe: its own evaluation, unshielded, broke the tank's limits "
+        "(GET /v1/policies: safe false); it is served only behind the safety shield (leave "
+        "shield out, or set it true)",
+    )
 
 
 class PolicyCache:
@@ -353,9 +365,13 @@ def resolve_policy(
             f"policy {ref!r}: no such policy (GET /v1/policies lists them), and not one of "
             f"{', '.join(BUILT_IN_POLICIES)}, mpc, shield:<id>",
         ) from None
+    unsafe = evaluation_is_safe(row.evaluation) is False
+    if unsafe and shield is False:
+        raise _unsafe_refusal(row.id)
+    shielded = shielded or unsafe  # an unsafe policy runs behind the shield, always
     path = str(settings.resolve(row.path))
     spec = (SHIELD_PREFIX if shielded else "") + path
-    return ResolvedPolicy(row.id, spec, shielded, row.id, row.sha256, default)
+    return ResolvedPolicy(row.id, spec, shielded, row.id, row.sha256, default, unsafe)
 
 
 # --------------------------------------------------------------------------- computing
@@ -392,6 +408,8 @@ def compute_recommendation(
 ) -> tuple[ResolvedPolicy, Recommendation]:
     """The recommendation for ``request``; :class:`FieldError` naming the field at fault."""
     resolved = resolve_policy(session, settings, cache, request.policy, None)
+    if resolved.unsafe and not request.shield:
+        raise _unsafe_refusal(resolved.ref)
     planned = cache.get(resolved, settings)
     _end_reads(session)
     state = PlantNow(

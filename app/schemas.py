@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from app.models import JOB_STATES, ApiKey, DataSet, Policy, TrainingRun
 from app.security import ROLES
+from policies.evaluation import is_safe
 from policies.replay import REPLAYS
 from policies.training import TRAIN_ALGORITHMS, TrainConfig
 from simulator.transitions import ALL_REWARD_KINDS
@@ -147,6 +148,21 @@ class ArtifactOut(BaseModel):
     size_bytes: int
 
 
+def evaluation_is_safe(evaluation: dict[str, Any] | None) -> bool | None:
+    """A registered evaluation's verdict (:func:`policies.evaluation.is_safe`): its
+    ``violating_days`` = 0, or, for the figures of a training run's evaluation days, no
+    minute below the safety level and none overflowing; None without an evaluation."""
+    if not evaluation:
+        return None
+    if "violating_days" in evaluation:
+        return is_safe(evaluation)
+    if "minutes_below_safety" in evaluation and "minutes_overflow" in evaluation:
+        return (
+            float(evaluation["minutes_below_safety"]) + float(evaluation["minutes_overflow"]) == 0
+        )
+    return None
+
+
 class PolicyOut(BaseModel):
     """A trained policy and where it came from."""
 
@@ -168,6 +184,11 @@ class PolicyOut(BaseModel):
         description="last evaluation on eval-split days: energy_kwh, minutes_below_safety …"
     )
     training: dict[str, Any] | None = Field(description="last training figures: loss, q_mean")
+    safe: bool | None = Field(
+        description="whether the policy's own evaluation (unshielded) kept the tank's limits "
+        "on every day: no minute below the safety level, none overflowing; null without an "
+        "evaluation. An unsafe policy is served only behind the shield"
+    )
     created_at: datetime
 
     @classmethod
@@ -180,7 +201,7 @@ class PolicyOut(BaseModel):
             "training_run_id": row.training_run_id,
             "artifact": ArtifactOut(sha256=row.sha256, size_bytes=row.size_bytes),
             "evaluation": row.evaluation, "training": row.training,
-            "created_at": row.created_at,
+            "safe": evaluation_is_safe(row.evaluation), "created_at": row.created_at,
         }  # fmt: skip
 
     @classmethod

@@ -134,7 +134,7 @@ def test_policies_list_and_provenance(api, tmp_path):
         "replay": "uniform", "steps": 12, "seed": 0, "dataset_sha256": "ab" * 32,
         "dataset_id": None, "training_run_id": None,
         "artifact": {"sha256": file_sha256(path), "size_bytes": path.stat().st_size},
-        "evaluation": {"days": 1, "energy_kwh": None}, "training": None,
+        "evaluation": {"days": 1, "energy_kwh": None}, "training": None, "safe": None,
         "created_at": item["created_at"],
     }  # fmt: skip
     detail = api.get(f"/v1/policies/{policy.id}").json()
@@ -147,6 +147,28 @@ def test_policies_list_and_provenance(api, tmp_path):
         (("query", "limit"), "Input should be greater than or equal to 1")
     ]
     assert api.get("/v1/policies", params={"offset": 1}).json() == {"items": [], "total": 1}
+
+
+def test_a_policy_whose_evaluation_broke_a_limit_is_marked_unsafe(api, tmp_path):
+    engine = make_engine(api.settings.database_url)
+    figures = {"days": 7, "minutes_below_safety": 0.0, "minutes_overflow": 0.0}
+    with make_sessionmaker(engine).begin() as session:
+        kept = register_policy(
+            session, api.settings, save_policy(tmp_path / "a.pt", "ab" * 32, steps=5),
+            evaluation=figures,
+        )  # fmt: skip
+        broke = register_policy(
+            session, api.settings, save_policy(tmp_path / "b.pt", "ab" * 32, steps=6),
+            evaluation={**figures, "minutes_below_safety": 6712.0},
+        )  # fmt: skip
+        year = register_policy(
+            session, api.settings, save_policy(tmp_path / "c.pt", "ab" * 32, steps=7),
+            evaluation={"days": 366, "violating_days": 14},
+        )  # fmt: skip
+    engine.dispose()
+    safe = {p["id"]: p["safe"] for p in api.get("/v1/policies").json()["items"]}
+    assert safe == {kept.id: True, broke.id: False, year.id: False}
+    assert api.get(f"/v1/policies/{broke.id}").json()["safe"] is False
 
 
 def test_training_runs_are_queued_listed_read_and_cancelled(api, dataset_id):

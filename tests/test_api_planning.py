@@ -416,3 +416,30 @@ def test_mpc_schedules_with_a_tariff_object_and_the_services_forecaster(api, gen
     assert bad.status_code == 422 and any("flat:cheap" in m for _, m in errors_of(bad))
     unknown = api.post("/v1/schedules", "operate", json={**body, "policy": "mpc:hourly"})
     assert any("unknown mpc option" in m for _, m in errors_of(unknown))
+
+
+def test_an_unsafe_policy_is_served_only_behind_the_shield(api, tmp_path):
+    from app.artifacts import register_policy
+
+    engine = make_engine(api.settings.database_url)
+    with make_sessionmaker(engine).begin() as session:
+        row = register_policy(
+            session, api.settings, save_policy(tmp_path / "u.pt", "ab" * 32, steps=3),
+            evaluation={"days": 7, "minutes_below_safety": 6712.0, "minutes_overflow": 0.0},
+        )  # fmt: skip
+        unsafe = row.id
+    engine.dispose()
+    bare = api.post("/v1/recommendations", "operate",
+                    json={**NOW, "policy": unsafe, "shield": False})  # fmt: skip
+    assert bare.status_code == 422
+    assert any(loc[-1] == "shield" and "is unsafe" in m for loc, m in errors_of(bare))
+    shielded = api.post("/v1/recommendations", "operate", json={**NOW, "policy": unsafe})
+    assert shielded.status_code == 200, shielded.text
+    assert shielded.json()["shield_applied"] is True
+    assert shielded.json()["policy_name"].startswith("shield:")
+    plan = api.post("/v1/schedules", "operate", json={**PLAN, "policy": unsafe, "shield": False})
+    assert any("is unsafe" in m for _, m in errors_of(plan))
+    plan = api.post("/v1/schedules", "operate", json={**PLAN, "horizon_hours": 2,
+                                                      "policy": unsafe})  # fmt: skip
+    assert plan.status_code == 201, plan.text
+    assert plan.json()["shielded"] is True
