@@ -20,7 +20,8 @@ import anyio
 from fastapi import FastAPI, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.responses import HTMLResponse, JSONResponse
 from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 from starlette.datastructures import Headers
@@ -29,11 +30,13 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from app.api.auth import ApiKeyMiddleware
 from app.api.router import api_router
 from app.api.routes import health
+from app.apidocs import docs_page
 from app.dashboard import router as dashboard_router
 from app.db import head_revision, make_engine, make_sessionmaker, read_only
 from app.errors import ConflictError, FieldError, NotFoundError
 from app.metrics import LatencyMiddleware, ServiceMetrics
 from app.plans import PolicyCache, warm_up
+from app.ratelimit import RateLimiter
 from app.settings import Settings
 from simulator.errors import InputError
 
@@ -56,6 +59,43 @@ def _version() -> str:
         return version("pumpsched")
     except PackageNotFoundError:
         return "0+unknown"
+
+
+#: The Content-Security-Policy of every HTML page (dashboard, report, /docs): everything
+#: from the service itself; charts as data: images; inline styles (the report page's).
+CONTENT_SECURITY_POLICY = (
+    "default-src 'self'; img-src 'self' data:; style-src 'self' 'unsafe-inline'; "
+    "script-src 'self'; connect-src 'self'; object-src 'none'; base-uri 'none'; "
+    "frame-ancestors 'none'; form-action 'self'"
+)
+
+
+class SecurityHeadersMiddleware:
+    """``X-Content-Type-Options: nosniff`` on every response, and
+    :data:`CONTENT_SECURITY_POLICY` on every HTML one."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        """Add the headers to the response's start message."""
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+
+        async def with_headers(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                headers = list(message.get("headers", []))
+                names = {name.lower() for name, _ in headers}
+                if b"x-content-type-options" not in names:
+                    headers.append((b"x-content-type-options", b"nosniff"))
+                kind = Headers(raw=headers).get("content-type", "")
+                if kind.startswith("text/html") and b"content-security-policy" not in names:
+                    headers.append((b"content-security-policy", CONTENT_SECURITY_POLICY.encode()))
+                message = {**message, "headers": headers}
+            await send(message)
+
+        await self.app(scope, receive, with_headers)
 
 
 class BodyLimitMiddleware:
@@ -281,7 +321,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=_version(),
         description=_DESCRIPTION,
         lifespan=lifespan,
+        docs_url=None,  # Swagger UI loads from a CDN: /docs is app.apidocs' page instead
+        redoc_url=None,
     )
+
+    @app.get("/docs", include_in_schema=False)
+    def api_docs() -> HTMLResponse:
+        """The API's operations, from its OpenAPI document (no script, nothing fetched)."""
+        return HTMLResponse(docs_page(app.openapi()))
+
     app.state.settings = settings
     app.state.engine = engine
     app.state.sessions = sessions
@@ -311,6 +359,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         sessions=read_sessions,
         write_sessions=sessions,
         secret=settings.api_key_secret(),
+        limiter=RateLimiter(settings.rate_limits),
     )
+    if settings.cors_origins:  # off by default: the dashboard is served from the same origin
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=list(settings.cors_origins),
+            allow_methods=["GET", "POST"],
+            allow_headers=["Authorization", "Content-Type"],
+        )
+    app.add_middleware(SecurityHeadersMiddleware)
     app.add_middleware(LatencyMiddleware, metrics=metrics)  # outermost: times everything
     return app

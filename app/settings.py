@@ -28,6 +28,11 @@ variable                        meaning                                      def
 ``PUMPSCHED_MAX_ATTEMPTS``      a job requeued this many times fails         3
 ``PUMPSCHED_HOST``              address ``serve`` binds                      ``127.0.0.1``
 ``PUMPSCHED_PORT``              port ``serve`` binds                         8000
+``PUMPSCHED_RATE_LIMITS``       per role, requests/s and burst of each key:  ``read:20/200,``
+                                ``role:rate/burst`` (``role:0``: unlimited);  ``operate:5/60,``
+                                a key over it gets 429 with ``Retry-After``  ``admin:20/200``
+``PUMPSCHED_CORS_ORIGINS``      origins a browser may call the API from,     (none: CORS off)
+                                comma-separated ``https://host[:port]``
 ``PUMPSCHED_SHUTDOWN_SECONDS``  on SIGTERM, requests still running this long 10
                                 are cancelled; ``serve`` exits 5 s later
                                 even with one stuck
@@ -44,6 +49,7 @@ from typing import Annotated
 from pydantic import Field, PrivateAttr, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from app.ratelimit import DEFAULT_RATE_LIMITS, RateLimit, parse_rate_limits
 from app.security import MIN_KEY_LENGTH, ROLES
 
 __all__ = ["Settings", "normalise_database_url"]
@@ -108,6 +114,16 @@ class Settings(BaseSettings):
         description="on SIGTERM, requests still running this long (s) are cancelled; `serve` "
         "exits 5 s later even if one is stuck",
     )
+    rate_limits: Annotated[dict[str, RateLimit], NoDecode] = Field(
+        default_factory=lambda: dict(DEFAULT_RATE_LIMITS),
+        description="per role, requests per second and burst of each key: comma-separated "
+        "role:rate/burst (role:0: unlimited); default read:20/200, operate:5/60, admin:20/200",
+    )
+    cors_origins: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="origins allowed to call the API from a browser (CORS), comma-separated, "
+        "e.g. https://ops.example.org; empty (the default): CORS off",
+    )
     forecaster: Path | None = Field(
         default=None,
         description="demand forecaster (pumpsched forecast train) for schedules without a "
@@ -121,6 +137,30 @@ class Settings(BaseSettings):
     def _check_key_secret(cls, value: SecretStr | None) -> SecretStr | None:
         if value is not None and len(value.get_secret_value()) < MIN_KEY_LENGTH:
             raise ValueError(f"the key secret needs at least {MIN_KEY_LENGTH} characters")
+        return value
+
+    @field_validator("cors_origins", mode="before")
+    @classmethod
+    def _parse_origins(cls, value: object) -> object:
+        """``"https://a.example,https://b.example"`` → the list; each a scheme://host[:port]."""
+        if not isinstance(value, str):
+            return value
+        origins = [item.strip().rstrip("/") for item in value.split(",") if item.strip()]
+        for origin in origins:
+            scheme, sep, host = origin.partition("://")
+            if scheme not in ("http", "https") or not sep or not host or "/" in host:
+                raise ValueError(
+                    f"CORS origin {origin!r}: expected scheme://host[:port], e.g. "
+                    "https://ops.example.org"
+                )
+        return origins
+
+    @field_validator("rate_limits", mode="before")
+    @classmethod
+    def _parse_rate_limits(cls, value: object) -> object:
+        """``"operate:5/60,read:0"`` → the limits (the roles left out keep the defaults)."""
+        if isinstance(value, str):
+            return parse_rate_limits(value, ROLES)
         return value
 
     @field_validator("api_keys", mode="before")

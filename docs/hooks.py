@@ -21,7 +21,6 @@ from mkdocs.structure.files import File, Files
 from mkdocs.structure.pages import Page
 
 MARKER = "<!-- openapi-paths -->"
-METHODS = ("get", "post", "put", "patch", "delete")
 
 _cache: dict[str, Any] = {}
 
@@ -47,21 +46,15 @@ def _cell(text: str) -> str:
 
 
 def paths_markdown(document: dict[str, Any]) -> str:
-    """Every path and method of ``document`` with its summary, one table per tag.
+    """Every path and method of ``document`` with its summary, one table per tag
+    (:func:`app.apidocs.operations`, which the service's own ``/docs`` page renders too).
 
     The description column holds the first paragraph of the operation's description (the
     route's docstring).
     """
-    groups: dict[str, list[tuple[str, str, str, str]]] = {}
-    for path, item in document.get("paths", {}).items():
-        for method in METHODS:
-            operation = item.get(method)
-            if operation is None:
-                continue
-            tag = (operation.get("tags") or ["other"])[0]
-            summary = operation.get("summary") or operation.get("operationId", "")
-            about = (operation.get("description") or "").strip().split("\n\n")[0]
-            groups.setdefault(tag, []).append((method.upper(), path, summary, about))
+    from app.apidocs import operations
+
+    groups = operations(document)
     lines: list[str] = []
     for tag in sorted(groups):
         lines += [f"## {tag}", "", "| method | path | summary | description |", "|---|---|---|---|"]

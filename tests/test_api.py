@@ -68,7 +68,8 @@ def test_openapi_lists_the_routes_and_the_bearer_scheme(api):
     create = schema["components"]["schemas"]["TrainingRunCreate"]["properties"]
     assert create["algo"]["enum"][:4] == ["dqn", "ddqn", "rem", "bcq"]
     assert create["steps"]["minimum"] == 1 and create["eval_days"]["default"] == 7
-    assert "<title>pumpsched - Swagger UI</title>" in api.get("/docs", None).text
+    page = api.get("/docs", None).text
+    assert "<title>pumpsched" in page and "/v1/recommendations" in page
 
 
 def test_healthz_checks_the_database(api, tmp_path):

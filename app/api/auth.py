@@ -12,6 +12,7 @@ header lists every method of the path (Starlette's lists those of one route only
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
 from typing import Any
@@ -29,6 +30,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 from app import crud
 from app.metrics import ROUTE_TEMPLATE_KEY
 from app.models import ApiKey
+from app.ratelimit import RateLimiter
 
 __all__ = [
     "ROLE_ATTRIBUTE",
@@ -127,6 +129,9 @@ class ApiKeyMiddleware:
         Sessions that write, to re-hash a key stored under a bare SHA-256 once.
     secret
         The secret of the keys' HMAC.
+    limiter
+        The keys' rate limits (:mod:`app.ratelimit`): a key over its role's is answered
+        429 with ``Retry-After``, before the body is read. None: no limit.
     """
 
     def __init__(
@@ -136,8 +141,10 @@ class ApiKeyMiddleware:
         sessions: sessionmaker[Session],
         write_sessions: sessionmaker[Session],
         secret: bytes,
+        limiter: RateLimiter | None = None,
     ) -> None:
         self.app = app
+        self.limiter = limiter
         self.routes = RouteTable(router)
         self.sessions = sessions
         self.write_sessions = write_sessions
@@ -194,6 +201,21 @@ class ApiKeyMiddleware:
                 scope, receive, send, "invalid or revoked API key in the Authorization header"
             )
             return
+        if self.limiter is not None:
+            wait = self.limiter.take(row.id, row.role)
+            if wait is not None:
+                limit = self.limiter.limits[row.role]
+                seconds = max(1, math.ceil(wait))
+                response = JSONResponse(
+                    {
+                        "detail": f"rate limit of the {row.role} role reached ({limit.rate:g} "
+                        f"requests/s per key, bursts of {limit.burst:g}): retry in {seconds} s"
+                    },
+                    status_code=429,
+                    headers={"Retry-After": str(seconds)},
+                )
+                await response(scope, receive, send)
+                return
         state: dict[str, Any] = scope.setdefault("state", {})
         state["api_key"] = row
         await self.app(scope, receive, send)
