@@ -32,7 +32,10 @@ CHECKS = [
 
 def _application():
     folder = Path(tempfile.mkdtemp(prefix="pumpsched-schemathesis-"))
-    app_settings = settings_for(folder, f"sqlite:///{folder / 'api.db'}", max_upload_bytes=100_000)
+    # unlimited: generated requests come in bursts, and a 429 would stop them at the door
+    app_settings = settings_for(
+        folder, f"sqlite:///{folder / 'api.db'}", max_upload_bytes=100_000, rate_limits="admin:0"
+    )
     engine = make_engine(app_settings.database_url)
     upgrade(engine)
     with make_sessionmaker(engine).begin() as session:

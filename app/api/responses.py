@@ -15,9 +15,12 @@ _MEANING = {
     404: "no such resource",
     409: "the resource's state does not allow it",
     413: "request body larger than PUMPSCHED_MAX_JSON_BYTES (an upload: _MAX_UPLOAD_BYTES)",
+    429: "the key's rate limit (PUMPSCHED_RATE_LIMITS) is reached: retry after Retry-After s",
 }
 
 
 def errors(*codes: int) -> dict[int | str, dict[str, Any]]:
-    """The ``responses`` of a route that may answer ``codes``."""
-    return {code: {"model": ErrorOut, "description": _MEANING[code]} for code in codes}
+    """The ``responses`` of a route that may answer ``codes``; a keyed route (401) may
+    also answer 429, its key's rate limit."""
+    every = (*codes, 429) if 401 in codes and 429 not in codes else codes
+    return {code: {"model": ErrorOut, "description": _MEANING[code]} for code in every}
