@@ -49,6 +49,7 @@ class Service:
     """``pumpsched serve`` (``python -m app.service_cli serve``) in the background."""
 
     def __init__(self, data_dir, log_path, keys):
+        self.data_dir = data_dir
         self.port = free_port()
         self.base = f"http://127.0.0.1:{self.port}"
         self.keys = keys
@@ -350,6 +351,25 @@ def test_a_report_link_opens_its_page(page, service, dataset_id):
     assert report.url.startswith(f"blob:{service.base}/")
     assert report.title() == title
     assert report.content().count("<table") == html.count("<table")
+    page.watch.check()
+
+
+def test_a_failed_report_shows_its_reason(page, service):
+    """A job that failed in the worker says why on the page, not only "failed"."""
+    from app.db import make_engine, make_sessionmaker
+    from app.models import Report
+
+    reason = "mpc: no demand forecaster for data set 'worms' (pumpsched forecast train DIR)"
+    engine = make_engine(f"sqlite:///{service.data_dir / 'pumpsched.db'}")
+    with make_sessionmaker(engine).begin() as session:
+        session.add(Report(id="f" * 32, request={"title": "dashboard: a failed report"},
+                           state="failed", steps=3, step=1, error=reason))  # fmt: skip
+    engine.dispose()
+    open_dashboard(page, service, "read")
+    page.watch.allow(r"status of 403")  # a read key: no recommendation, no plan
+    row = page.locator(f"#reports-table tr[data-report-id='{'f' * 32}']")
+    expect(row).to_contain_text("failed")
+    expect(row).to_contain_text(f"Failed: {reason}")
     page.watch.check()
 
 

@@ -656,6 +656,12 @@ function updateProgress(cell, job, label) {
   bar.title = `${num(job.progress.step)} of ${num(job.progress.steps)} updates`;
 }
 
+/** A failed job's reason, shown (the first 160 characters; the whole in its title). */
+function failureOf(error) {
+  const text = error.length > 160 ? `${error.slice(0, 157)}…` : error;
+  return h("span", { class: "error job-error", role: "note", title: error, text: `Failed: ${text}` });
+}
+
 function stateBadge(job) {
   const cancelling = job.cancel_requested && (job.state === "running" || job.state === "queued");
   return h("span", { class: `state ${job.state}`, text: cancelling ? `${job.state}, cancelling` : job.state });
@@ -687,7 +693,7 @@ function renderRuns(items) {
         onclick: () => cancelRun(run.id, run.name), text: "Cancel",
       }));
     } else if (!cancellable) {
-      action.replaceChildren(run.error ? h("span", { title: run.error, text: "error" }) : "");
+      action.replaceChildren(run.error ? failureOf(run.error) : "");
     }
     if (tbody.rows[index] !== row) tbody.insertBefore(row, tbody.rows[index] || null);
     seen.add(run.id);
@@ -748,7 +754,9 @@ function renderReports(items) {
       // A changed report gets a new row; an unchanged one keeps its own (and the focus on its link).
       const page = url
         ? h("a", { href: url, onclick: (ev) => openReport(ev, url), text: "Open page", "aria-label": `Open the page of ${title}` })
-        : h("span", { class: "placeholder", text: report.state === "succeeded" ? "no page" : "not yet" });
+        : report.error
+          ? failureOf(report.error)
+          : h("span", { class: "placeholder", text: report.state === "succeeded" ? "no page" : "not yet" });
       const row = h("tr", { "data-report-id": report.id, "data-state": report.state },
         h("td", { class: "name", text: title, title: report.id }),
         h("td", {}, stateBadge(report)),
