@@ -354,6 +354,25 @@ def test_a_report_link_opens_its_page(page, service, dataset_id):
     page.watch.check()
 
 
+def test_the_clock_is_the_plants_whatever_the_browsers_time_zone(browser, service):
+    import datetime as dt
+
+    for zone in ("America/New_York", "Asia/Tokyo"):
+        context = browser.new_context(viewport=VIEWPORT, timezone_id=zone)
+        try:
+            page = context.new_page()
+            watch = Watch(page, service.base)
+            watch.allow(r"status of 403")  # a read key: no recommendation, no plan
+            open_dashboard(page, service, "read")
+            shown = dt.datetime.fromisoformat(page.locator("#plant-time").input_value())
+            plant = dt.datetime.now(dt.UTC) + dt.timedelta(hours=1)  # UTC+01:00, no DST
+            assert abs(shown - plant.replace(tzinfo=None)) < dt.timedelta(minutes=2), zone
+            expect(page.locator("label[for=plant-time]")).to_have_text("Time (plant, UTC+01:00)")
+            watch.check()
+        finally:
+            context.close()
+
+
 def test_a_failed_report_shows_its_reason(page, service):
     """A job that failed in the worker says why on the page, not only "failed"."""
     from app.db import make_engine, make_sessionmaker

@@ -29,7 +29,7 @@ from pydantic import BaseModel, Field
 
 from app.api.deps import require
 from app.models import ApiKey
-from app.schemas_planning import to_plant_time
+from app.schemas_planning import PLANT_TIME_ZONE, to_plant_time
 from policies.planning import MAX_HORIZON_HOURS, expected_demand_m3h
 from simulator.hydraulics import EngineConfig
 
@@ -76,7 +76,12 @@ _ASSETS = _assets()
 @router.get("/", response_class=HTMLResponse)
 def dashboard_page() -> HTMLResponse:
     """The operator dashboard (no data in it: the page asks the API with the key)."""
-    return HTMLResponse((STATIC_DIR / "index.html").read_text(encoding="utf-8"), headers=_HEADERS)
+    page = (STATIC_DIR / "index.html").read_text(encoding="utf-8")
+    offset = PLANT_TIME_ZONE.utcoffset(None)
+    minutes = round(offset.total_seconds() / 60) if offset is not None else 0
+    # the page's clock: the plant's standard time, whatever the browser's time zone
+    page = page.replace("{plant_utc_offset_minutes}", str(minutes), 1)
+    return HTMLResponse(page, headers=_HEADERS)
 
 
 @router.get("/dashboard/static/{name}")

@@ -53,10 +53,20 @@ function num(value, digits = 0) {
 
 const pad = (n) => String(n).padStart(2, "0");
 
-/** The browser's wall clock now as a datetime-local value (the plant's time). */
+/** The plant's UTC offset (min), as the server states it on the page (standard time, no DST). */
+const PLANT_OFFSET_MIN = Number.parseInt(document.body.dataset.plantUtcOffsetMinutes, 10) || 0;
+
+/** "UTC+01:00" for an offset in minutes. */
+function zoneName(minutes) {
+  const sign = minutes < 0 ? "−" : "+";
+  const m = Math.abs(minutes);
+  return `UTC${sign}${pad(Math.floor(m / 60))}:${pad(m % 60)}`;
+}
+
+/** Now on the plant's clock (not the browser's time zone) as a datetime-local value. */
 function nowLocal() {
-  const d = new Date();
-  return `${d.getFullYear()}-${pad(d.getMonth() + 1)}-${pad(d.getDate())}T${pad(d.getHours())}:${pad(d.getMinutes())}`;
+  const d = new Date(Date.now() + PLANT_OFFSET_MIN * 60_000);
+  return `${d.getUTCFullYear()}-${pad(d.getUTCMonth() + 1)}-${pad(d.getUTCDate())}T${pad(d.getUTCHours())}:${pad(d.getUTCMinutes())}`;
 }
 
 function ago(iso) {
@@ -809,6 +819,7 @@ async function refreshHealth() {
 
 // ------------------------------------------------------------------ wiring
 function init() {
+  $("plant-zone").textContent = zoneName(PLANT_OFFSET_MIN);
   $("plant-time").value = nowLocal();
   const plant = readPlant();
   if (!plant.error) showPlant(plant);
