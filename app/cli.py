@@ -649,6 +649,12 @@ def _train(args: argparse.Namespace) -> None:
             f"overflowing, quality missed on {e['quality_missed_days']} days, "
             f"{e['switches_per_day']:.1f} switches/day"
         )
+        if e["minutes_below_safety"] or e["minutes_overflow"]:
+            print(
+                f"warning: the policy broke the tank's limits on its {e['days']} evaluation "
+                "days (unsafe): serve it only behind the shield (shield:SPEC)",
+                file=sys.stderr,
+            )
 
 
 # --------------------------------------------------------------------------- parser

@@ -270,9 +270,14 @@ def test_the_train_command_runs_each_baseline(algo, small_set, tmp_path, capsys)
          "6", "--eval-days", "1", "--fbc-quantile", "15", "--behaviour-steps", "8",
          "--data", str(small_set), "--out", str(out)]
     )  # fmt: skip
-    printed = capsys.readouterr().out
+    captured = capsys.readouterr()
+    printed = captured.out
     assert status == 0
     assert f"trained {algo} (pi1, uniform replay) to update 12" in printed
+    lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    last = [line for line in lines if line["kind"] == "eval"][-1]
+    broke = last["minutes_below_safety"] + last["minutes_overflow"] > 0
+    assert ("warning: the policy broke the tank's limits" in captured.err) == broke
     policy = Learner.load(out / "policy.pt")
     assert type(policy) is {"bc": BC, "fbc": FBC, "topr": TOPR}[algo]
     assert policy.meta["algo"] == algo and policy.n_updates == 12
