@@ -276,9 +276,9 @@ def test_the_schema_documents_the_key_routes(api):
     schema = api.get("/openapi.json", None).json()
     assert {"/v1/api-keys", "/v1/api-keys/{key_id}/revoke"} <= set(schema["paths"])
     create = schema["paths"]["/v1/api-keys"]["post"]
-    assert set(create["responses"]) == {"201", "400", "401", "403", "413", "422"}
+    assert set(create["responses"]) == {"201", "400", "401", "403", "413", "422", "429"}
     revoke = schema["paths"]["/v1/api-keys/{key_id}/revoke"]["post"]
-    assert set(revoke["responses"]) == {"200", "401", "403", "404", "409", "422"}
+    assert set(revoke["responses"]) == {"200", "401", "403", "404", "409", "422", "429"}
     body = schema["components"]["schemas"]["ApiKeyCreate"]["properties"]
     assert body["role"]["enum"] == ["read", "operate", "admin"]
     assert (body["name"]["minLength"], body["name"]["maxLength"]) == (1, 100)
