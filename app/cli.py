@@ -404,7 +404,7 @@ def _print_totals(totals: list[dict[str, Any]]) -> None:
 DRAINED_RAW_PCT = -50.0
 
 
-def _warn_drained(totals: list[dict[str, Any]]) -> None:
+def _warn_unsafe(totals: list[dict[str, Any]]) -> None:
     """A warning on stderr for every policy that broke the limits or drained the tank."""
     for row in totals:
         raw = row.get("raw_energy_vs_recorded_pct")
@@ -445,7 +445,7 @@ def _evaluate(args: argparse.Namespace) -> None:
         print(json.dumps(json_safe(totals), indent=2))
         return
     _print_totals(totals)
-    _warn_drained(totals)
+    _warn_unsafe(totals)
     first = totals[0]
     print(
         f"{first['split'] or 'all'} period, {first['days']} days; energy corrected for the "
@@ -473,7 +473,7 @@ def _report(args: argparse.Namespace) -> None:
         print(json.dumps(json_safe(summary), indent=2))
         return
     _print_totals([summary["policies"][r.name] for r in results])
-    _warn_drained([summary["policies"][r.name] for r in results])
+    _warn_unsafe([summary["policies"][r.name] for r in results])
     if optimum is not None:
         o = summary["optimum"]
         print(f"optimum: {o['energy_kwh']:,.0f} kWh ({o['raw_energy_vs_recorded_pct']:+.2f} % vs "
@@ -649,7 +649,9 @@ def _train(args: argparse.Namespace) -> None:
             f"overflowing, quality missed on {e['quality_missed_days']} days, "
             f"{e['switches_per_day']:.1f} switches/day"
         )
-        if e["minutes_below_safety"] or e["minutes_overflow"]:
+        from policies.evaluation import is_safe
+
+        if not is_safe(e):
             print(
                 f"warning: the policy broke the tank's limits on its {e['days']} evaluation "
                 "days (unsafe): serve it only behind the shield (shield:SPEC)",

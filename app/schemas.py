@@ -149,18 +149,14 @@ class ArtifactOut(BaseModel):
 
 
 def evaluation_is_safe(evaluation: dict[str, Any] | None) -> bool | None:
-    """A registered evaluation's verdict (:func:`policies.evaluation.is_safe`): its
-    ``violating_days`` = 0, or, for the figures of a training run's evaluation days, no
-    minute below the safety level and none overflowing; None without an evaluation."""
-    if not evaluation:
+    """A registered evaluation's verdict (:func:`policies.evaluation.is_safe`: a year's
+    totals or a training run's evaluation days); None without one."""
+    if not evaluation or not (
+        "violating_days" in evaluation
+        or {"minutes_below_safety", "minutes_overflow"} <= evaluation.keys()
+    ):
         return None
-    if "violating_days" in evaluation:
-        return is_safe(evaluation)
-    if "minutes_below_safety" in evaluation and "minutes_overflow" in evaluation:
-        return (
-            float(evaluation["minutes_below_safety"]) + float(evaluation["minutes_overflow"]) == 0
-        )
-    return None
+    return is_safe(evaluation)
 
 
 class PolicyOut(BaseModel):

@@ -370,8 +370,12 @@ def evaluate(
     return Evaluation(label, config.split, pd.DataFrame(columns), seconds, levels, taken)
 
 
-def is_safe(totals: Mapping[str, Any]) -> bool:
+def is_safe(figures: Mapping[str, Any]) -> bool:
     """Whether an evaluation kept the tank's limits on every day: no minute below the
-    safety level and none overflowing (``violating_days`` = 0 in :meth:`Evaluation.totals`).
-    The water-quality condition is reported beside it and does not make a policy unsafe."""
-    return int(totals["violating_days"]) == 0
+    safety level and none overflowing. ``figures`` are :meth:`Evaluation.totals`
+    (``violating_days`` = 0) or a rollout's :class:`EpisodeFigures` (their minutes sum to
+    0). The water-quality condition is reported beside it and does not make a policy
+    unsafe."""
+    if "violating_days" in figures:
+        return int(figures["violating_days"]) == 0
+    return float(figures["minutes_below_safety"]) + float(figures["minutes_overflow"]) == 0

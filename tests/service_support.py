@@ -18,7 +18,7 @@ from sqlalchemy import create_engine, make_url, text
 
 from app import crud
 from app.datasets import register_dataset
-from app.db import make_engine, make_sessionmaker
+from app.db import make_engine, make_sessionmaker, upgrade
 from app.main import create_app
 from app.settings import Settings, normalise_database_url
 from policies.learners import make_learner
@@ -80,6 +80,15 @@ def settings_for(tmp_path: Path, database_url: str, **overrides: object) -> Sett
         **overrides,
     }
     return Settings(**values)
+
+
+def migrated_settings(tmp_path: Path, **overrides: object) -> Settings:
+    """:func:`settings_for` on a SQLite file in ``tmp_path``, migrated to the head."""
+    settings = settings_for(tmp_path, f"sqlite:///{tmp_path / 'api.db'}", **overrides)
+    engine = make_engine(settings.database_url)
+    upgrade(engine)
+    engine.dispose()
+    return settings
 
 
 def copy_dataset(dataset: Dataset, target: Path) -> Dataset:

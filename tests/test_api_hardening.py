@@ -12,26 +12,24 @@ from typing import Any
 
 import anyio
 import pytest
-from service_support import Api, add_dataset, api_for, copy_dataset, scada_csv, settings_for
+from service_support import (
+    Api,
+    add_dataset,
+    api_for,
+    copy_dataset,
+    migrated_settings,
+    scada_csv,
+)
 
-from app.db import make_engine, upgrade
 from app.main import BodyLimitMiddleware
 from simulator.dataset import Dataset
 
 pytest_plugins = ["service_fixtures"]
 
 
-def _settings(tmp_path: Path, **overrides: object) -> Any:
-    settings = settings_for(tmp_path, f"sqlite:///{tmp_path / 'api.db'}", **overrides)
-    engine = make_engine(settings.database_url)
-    upgrade(engine)
-    engine.dispose()
-    return settings
-
-
 @pytest.fixture
 def api(tmp_path: Path) -> Iterator[Api]:
-    with api_for(_settings(tmp_path)) as client:
+    with api_for(migrated_settings(tmp_path)) as client:
         yield client
 
 
@@ -115,7 +113,7 @@ def test_a_422_does_not_echo_a_large_input(api: Api) -> None:
 
 
 def test_the_json_limit_is_far_below_the_upload_limit(tmp_path: Path) -> None:
-    settings = _settings(tmp_path)
+    settings = migrated_settings(tmp_path)
     assert settings.max_json_bytes * 16 <= settings.max_upload_bytes
 
 
@@ -169,7 +167,7 @@ def test_a_body_that_never_comes_is_408_after_the_read_timeout() -> None:
 
 # --------------------------------------------------------------------------- item 10
 def test_scratch_files_go_after_an_import_and_at_start_up(tmp_path: Path) -> None:
-    settings = _settings(tmp_path)
+    settings = migrated_settings(tmp_path)
     left = settings.uploads_dir / "0123" / "log.csv"  # what a killed import left
     left.parent.mkdir(parents=True)
     left.write_text("timestamp\n")

@@ -6,19 +6,14 @@ from __future__ import annotations
 import re
 
 import pytest
-from service_support import api_for, settings_for
+from service_support import api_for, migrated_settings
 
-from app.db import make_engine, upgrade
 from app.main import CONTENT_SECURITY_POLICY
 from app.settings import Settings
 
 
 def _api(tmp_path, **overrides):
-    settings = settings_for(tmp_path, f"sqlite:///{tmp_path / 'api.db'}", **overrides)
-    engine = make_engine(settings.database_url)
-    upgrade(engine)
-    engine.dispose()
-    return api_for(settings)
+    return api_for(migrated_settings(tmp_path, **overrides))
 
 
 def test_html_pages_carry_a_csp_and_every_answer_nosniff(tmp_path):

@@ -5,9 +5,8 @@ from __future__ import annotations
 
 import pytest
 from pydantic import ValidationError
-from service_support import api_for, settings_for
+from service_support import api_for, migrated_settings
 
-from app.db import make_engine, upgrade
 from app.ratelimit import DEFAULT_RATE_LIMITS, RateLimit, RateLimiter, parse_rate_limits
 from app.security import ROLES
 from app.settings import Settings
@@ -60,11 +59,7 @@ def test_the_setting_parses_role_rate_and_burst_and_refuses_bad_items(tmp_path):
 
 
 def test_a_key_over_its_rate_gets_429_with_retry_after(tmp_path):
-    settings = settings_for(tmp_path, f"sqlite:///{tmp_path / 'api.db'}")
-    settings = settings.model_copy(update={"rate_limits": parse_rate_limits("read:0.01/2", ROLES)})
-    engine = make_engine(settings.database_url)
-    upgrade(engine)
-    engine.dispose()
+    settings = migrated_settings(tmp_path, rate_limits="read:0.01/2")
     with api_for(settings) as api:
         assert api.get("/v1/policies").status_code == 200
         assert api.get("/v1/policies").status_code == 200
