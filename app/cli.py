@@ -567,7 +567,7 @@ def _train(args: argparse.Namespace) -> None:
         learning_rate=args.learning_rate, batch_size=args.batch_size,
         target_tau=args.target_tau, target_update_interval=args.target_update_interval,
         encoder=args.encoder, lr_schedule=args.lr_schedule, huber_delta=args.huber_delta,
-        select_every=args.select_every, select_days=args.select_days,
+        cql_alpha=args.cql_alpha, select_every=args.select_every, select_days=args.select_days,
     )  # fmt: skip
     phases = _PhaseBars()
     logger = logging.getLogger("policies.training")
@@ -954,6 +954,11 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument(
         "--huber-delta", type=float, metavar="D",
         help="width of the Huber TD loss's quadratic zone, in reward units (default 1)",
+    )  # fmt: skip
+    tr.add_argument(
+        "--cql-alpha", type=float, metavar="A",
+        help="weight of CQL's conservative term, log-sum-exp of Q(s, .) minus Q(s, a_data), "
+        "added to the TD loss (default 0; 1 for --algo cql)",
     )  # fmt: skip
     tr.add_argument(
         "--select-every", type=int, metavar="N",

@@ -930,8 +930,8 @@ def _experiment_objective(args: argparse.Namespace) -> None:
     settings = {
         name: getattr(args, name)
         for name in ("n_step", "target_tau", "target_update_interval", "learning_rate",
-                     "batch_size", "encoder", "lr_schedule", "huber_delta", "select_every",
-                     "select_days")
+                     "batch_size", "encoder", "lr_schedule", "huber_delta", "cql_alpha",
+                     "select_every", "select_days")
         if getattr(args, name) is not None
     }  # fmt: skip
     runs = objective_runs(
@@ -1152,6 +1152,7 @@ def add_experiment_commands(
     objective.add_argument("--encoder", choices=("lstm", "mlp"), default=None)
     objective.add_argument("--lr-schedule", choices=("constant", "linear"), default=None)
     objective.add_argument("--huber-delta", type=float, default=None, metavar="D")
+    objective.add_argument("--cql-alpha", type=float, default=None, metavar="A")
     objective.add_argument("--select-every", type=int, default=None, metavar="N")
     objective.add_argument("--select-days", type=int, default=None, metavar="D")
     objective.add_argument(

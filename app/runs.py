@@ -66,6 +66,7 @@ _UPPER: dict[str, float] = {
     "learning_rate": 1.0,
     "target_tau": 1.0,
     "huber_delta": 1e6,
+    "cql_alpha": 1000.0,
     "n_step": 1440,
 }
 

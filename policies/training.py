@@ -149,7 +149,7 @@ SIMIL_REM = "simil-rem"
 #: Every ``--algo`` :func:`train` runs: the learners, then ``simil-rem``.
 TRAIN_ALGORITHMS: tuple[str, ...] = (*ALGORITHMS, SIMIL_REM)
 #: The algorithms of the objective decision problem (``--reward energy`` or ``cost``).
-DECISION_ALGORITHMS: tuple[str, ...] = ("dqn", "ddqn", "rem", "bcq", "bc", SIMIL_REM)
+DECISION_ALGORITHMS: tuple[str, ...] = ("dqn", "ddqn", "rem", "bcq", "cql", "bc", SIMIL_REM)
 
 #: Training settings of the objective decision problem where a run gives none (the
 #: paper's Table 1 stays the default of its rewards): chosen by measurement, see the docs.
@@ -172,6 +172,7 @@ _LEARNER_FIELDS = (
     "target_tau",
     "target_update_interval",
     "huber_delta",
+    "cql_alpha",
 )
 
 _log = logging.getLogger(__name__)
@@ -237,6 +238,11 @@ class TrainConfig:
         ½e² for |e| ≤ δ and δ(|e| − ½δ) beyond, so a TD error e larger than δ pulls with
         a gradient of δ only (None: 1, the DQN papers' value for rewards clipped to
         [−1, 1]).
+    cql_alpha
+        α ≥ 0 of the conservative term of CQL added to the TD loss of ``dqn``, ``ddqn``,
+        ``rem``, ``bcq`` and ``simil-rem``:
+        :math:`α(\\log\\sum_a e^{Q(s,a)} - Q(s, a_{\\text{data}}))` per sample (None: 0 for
+        them, 1 for ``cql``, which needs it > 0).
     lr_schedule
         ``constant`` (the paper's) or ``linear``: the learning rate falls linearly to 5 %
         of ``learning_rate`` over the run, so that the last policy is a settled one
@@ -277,6 +283,7 @@ class TrainConfig:
     encoder: str | None = None
     lr_schedule: str | None = None
     huber_delta: float | None = None
+    cql_alpha: float | None = None
     select_every: int | None = None
     select_days: int | None = None
 
@@ -352,6 +359,17 @@ class TrainConfig:
             or not (math.isfinite(delta) and delta > 0)
         ):
             raise InputError(f"--huber-delta {delta!r}: give a finite number > 0")
+        alpha = self.cql_alpha
+        if alpha is not None and (
+            isinstance(alpha, bool)
+            or not isinstance(alpha, int | float)
+            or not (math.isfinite(alpha) and alpha >= 0)
+            or (self.algo == "cql" and alpha == 0)
+        ):
+            low = "> 0 (cql is the conservative term)" if self.algo == "cql" else ">= 0"
+            raise InputError(f"--cql-alpha {alpha!r}: give a finite number {low}")
+        if alpha and self.algo in ("bc", "fbc", "topr"):
+            raise InputError(f"--cql-alpha is for the value learners, not {self.algo}")
         if self.encoder not in (None, "lstm", "mlp"):
             raise InputError(f"--encoder {self.encoder!r}: expected lstm or mlp")
         if self.lr_schedule not in (None, "constant", "linear"):

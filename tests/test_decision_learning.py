@@ -247,6 +247,9 @@ def test_the_selection_ranks_violations_before_energy():
         ({"reward": "energy", "decision_minutes": 7}, "it must divide the day"),
         ({"reward": "energy", "huber_delta": 0}, "--huber-delta 0: give a finite number > 0"),
         ({"reward": "energy", "huber_delta": float("inf")}, "--huber-delta inf"),
+        ({"reward": "energy", "cql_alpha": -0.5}, "--cql-alpha -0.5: give a finite number >= 0"),
+        ({"reward": "energy", "algo": "cql", "cql_alpha": 0}, "--cql-alpha 0: .* > 0"),
+        ({"reward": "energy", "algo": "bc", "cql_alpha": 1.0}, "--cql-alpha is for the value"),
     ],
 )
 def test_bad_objective_runs_are_refused(changes, message):
@@ -272,7 +275,20 @@ def test_the_huber_width_reaches_the_learner_and_caps_the_gradient():
     assert learner.td_loss(torch.tensor([0.0]), torch.tensor([5.0])).item() == pytest.approx(12.5)
     # unset: the learner's own default (1)
     default = _learner_overrides(TrainConfig(algo="rem", reward="energy", steps=10))
-    assert "huber_delta" not in default
+    assert "huber_delta" not in default and "cql_alpha" not in default
+
+
+def test_the_conservative_weight_reaches_the_learner():
+    from policies.training import _learner_overrides
+
+    overrides = _learner_overrides(
+        TrainConfig(algo="rem", reward="energy", steps=10, cql_alpha=0.5)
+    )
+    assert overrides["cql_alpha"] == 0.5
+    assert make_learner("rem", network=NETWORK, **overrides).config.cql_alpha == 0.5
+    # --algo cql without the option: CQL's own α of 1
+    cql = _learner_overrides(TrainConfig(algo="cql", reward="energy", steps=10))
+    assert make_learner("cql", network=NETWORK, **cql).config.cql_alpha == 1.0
 
 
 def test_a_run_with_another_interval_is_refused_before_any_work(objective_set, tmp_path):

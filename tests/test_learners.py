@@ -21,6 +21,7 @@ from policies.learners import (
     ALGORITHMS,
     BC,
     BCQ,
+    CQL,
     DQN,
     FBC,
     REM,
@@ -170,9 +171,10 @@ def test_network_config_is_checked(changes: dict[str, object]) -> None:
 
 # ---------------------------------------------------------------------- factory, configs
 def test_make_learner_builds_each_algorithm_with_table_1_defaults() -> None:
-    assert ALGORITHMS == ("dqn", "ddqn", "rem", "bcq", "bc", "fbc", "topr")
+    assert ALGORITHMS == ("dqn", "ddqn", "rem", "bcq", "cql", "bc", "fbc", "topr")
     classes = {
-        "dqn": DQN, "ddqn": DoubleDQN, "rem": REM, "bcq": BCQ, "bc": BC, "fbc": FBC, "topr": TOPR
+        "dqn": DQN, "ddqn": DoubleDQN, "rem": REM, "bcq": BCQ, "cql": CQL, "bc": BC, "fbc": FBC,
+        "topr": TOPR,
     }  # fmt: skip
     for algo in ("dqn", "ddqn", "rem", "bcq"):  # the DQN family (imitation: test_imitation)
         learner = make_learner(algo, seed=0)
@@ -183,6 +185,9 @@ def test_make_learner_builds_each_algorithm_with_table_1_defaults() -> None:
         assert c.loss == ("mse" if algo == "bcq" else "huber")
     bcq = make_learner("bcq")
     assert isinstance(bcq, BCQ) and bcq.config.threshold == 0.3
+    cql = make_learner("cql")  # Double DQN with α = 1 (d3rlpy's DiscreteCQL default)
+    assert isinstance(cql, DoubleDQN) and cql.config.cql_alpha == 1.0
+    assert {make_learner(a).config.cql_alpha for a in ("dqn", "ddqn", "rem", "bcq")} == {0.0}
     assert registered_learners() == {algo: classes[algo] for algo in ALGORITHMS}
 
 
@@ -293,6 +298,68 @@ def test_dqn_and_double_dqn_targets_by_hand() -> None:
     figures = ddqn.update(batch)
     np.testing.assert_allclose(ddqn.last_td_errors, np.abs(td), atol=1e-5)
     assert figures["loss"] == pytest.approx(float(np.mean(batch.weights * huber)), rel=1e-5)
+
+
+def test_the_conservative_term_by_hand() -> None:
+    """CQL: loss = mean w·[Huber(y − Q(s, a)) + α(log Σ_a' exp Q(s, a') − Q(s, a))]."""
+    batch = random_batch(np.random.default_rng(7), n=10)
+    alpha = 0.7
+    cql = make_learner("cql", seed=0, gamma=0.9, cql_alpha=alpha, network=SMALL)
+    perturb(cql)
+    y = cql.td_target(batch)  # Double DQN's, checked by hand above
+    q_now, _ = reference_q(cql.online, batch.obs.astype(np.float64))
+    q_all = q_now[:, 0]
+    q = q_all[np.arange(10), batch.action]
+    td = y - q
+    huber = np.where(np.abs(td) <= 1.0, 0.5 * td**2, np.abs(td) - 0.5)
+    peak = q_all.max(axis=1)
+    gap = peak + np.log(np.exp(q_all - peak[:, None]).sum(axis=1)) - q
+    assert (gap > 0).all()  # log-sum-exp exceeds every single term
+    figures = cql.update(batch)
+    assert figures["td_loss"] == pytest.approx(float(np.mean(batch.weights * huber)), rel=1e-5)
+    assert figures["cql_gap"] == pytest.approx(float(np.mean(batch.weights * gap)), rel=1e-5)
+    expected = np.mean(batch.weights * (huber + alpha * gap))
+    assert figures["loss"] == pytest.approx(float(expected), rel=1e-5)
+
+
+@pytest.mark.parametrize("algo", ["rem", "ddqn"])
+def test_the_conservative_term_makes_the_logged_action_the_greedy_one(algo: str) -> None:
+    """With every reward 0 and terminal, the TD loss holds Q(s, a_data) at 0 and leaves the
+    other actions free; α pushes them below it, so the greedy action becomes the logged
+    one, which without the term it is not."""
+    rng = np.random.default_rng(11)
+    n = 6
+    batch = replace(
+        random_batch(rng, n=n),
+        action=np.arange(n) % 5,
+        reward=np.zeros(n, np.float32),
+        done=np.ones(n, np.float32),
+        weights=np.ones(n, np.float32),
+    )
+    matches = {}
+    for alpha in (0.0, 2.0):
+        learner = make_learner(algo, seed=0, learning_rate=3e-3, cql_alpha=alpha, network=SMALL)
+        for _ in range(300):
+            figures = learner.update(batch)
+        matches[alpha] = int((learner.act(batch.obs) == batch.action).sum())
+        if alpha:
+            assert figures["cql_gap"] < 0.3  # from log 5 ≈ 1.61 at the start
+    assert matches[2.0] == n and matches[0.0] < n
+
+
+def test_bcq_carries_the_conservative_term_beside_its_own() -> None:
+    batch = random_batch(np.random.default_rng(5), n=8)
+    plain = make_learner("bcq", seed=0, network=SMALL).update(batch)
+    conservative = make_learner("bcq", seed=0, cql_alpha=0.5, network=SMALL).update(batch)
+    assert conservative["loss"] == pytest.approx(plain["loss"] + 0.5 * conservative["cql_gap"])
+    assert conservative["imitation_loss"] == pytest.approx(plain["imitation_loss"])
+
+
+def test_cql_needs_a_positive_alpha_and_no_config_a_negative_one() -> None:
+    with pytest.raises(InputError, match="CQL needs α > 0"):
+        make_learner("cql", cql_alpha=0.0)
+    with pytest.raises(InputError, match=r"cql_alpha is -1\.0: it must be a finite number >= 0"):
+        make_learner("rem", cql_alpha=-1.0)
 
 
 def test_rem_target_by_hand_for_a_given_alpha() -> None:

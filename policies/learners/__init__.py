@@ -1,6 +1,7 @@
 """Offline deep-RL learners of the DQN family on the LSTM Q-network (docs/training.md).
 
-``DQN`` → ``DoubleDQN`` → ``BCQ`` (Double DQN plus an imitation mask), and ``REM`` on
+``DQN`` → ``DoubleDQN`` → ``BCQ`` (Double DQN plus an imitation mask) and ``CQL``
+(Double DQN plus the conservative term, which any of them can carry), and ``REM`` on
 ``DQN`` with K heads; the imitation baselines ``BC`` → ``FBC`` (filtered BC) and ``TOPR``
 (:mod:`policies.learners.imitation`) on the same network; all share
 :class:`~policies.learners.base.Learner`. Build one with :func:`make_learner`::
@@ -28,6 +29,7 @@ from policies.learners.base import (
     TensorBatch,
 )
 from policies.learners.bcq import BCQ, BCQConfig
+from policies.learners.cql import CQL, CQLConfig
 from policies.learners.dqn import DQN, DoubleDQN, DoubleDQNConfig, DQNConfig
 from policies.learners.imitation import BC, FBC, TOPR, BCConfig, FBCConfig, TOPRConfig
 from policies.learners.rem import REM, REMConfig
@@ -40,6 +42,7 @@ __all__ = [
     "ARTIFACT_VERSION",
     "BC",
     "BCQ",
+    "CQL",
     "DQN",
     "FBC",
     "LEARNERS",
@@ -48,6 +51,7 @@ __all__ = [
     "BCConfig",
     "BCQConfig",
     "Batch",
+    "CQLConfig",
     "DQNConfig",
     "DoubleDQN",
     "DoubleDQNConfig",
@@ -67,6 +71,7 @@ LEARNERS: dict[str, type[Learner]] = {
     "ddqn": DoubleDQN,
     "rem": REM,
     "bcq": BCQ,
+    "cql": CQL,
     "bc": BC,
     "fbc": FBC,
     "topr": TOPR,
@@ -88,8 +93,8 @@ def make_learner(
     Parameters
     ----------
     algo
-        One of :data:`ALGORITHMS`: ``dqn``, ``ddqn``, ``rem``, ``bcq``, ``bc``, ``fbc``,
-        ``topr``.
+        One of :data:`ALGORITHMS`: ``dqn``, ``ddqn``, ``rem``, ``bcq``, ``cql``, ``bc``,
+        ``fbc``, ``topr``.
     seed
         Seed of the network initialisation and of the learner's generator.
     network

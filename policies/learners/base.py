@@ -148,6 +148,12 @@ class LearnerConfig:
         Per-sample TD loss, ``"huber"`` (δ = ``huber_delta``) or ``"mse"`` (δ²).
     huber_delta
         Width of the Huber loss's quadratic zone (1.0, in reward units).
+    cql_alpha
+        α ≥ 0 of the conservative term of CQL (Kumar et al. 2020, discrete form), added
+        to every sample's TD loss:
+        :math:`α\\,\\big(\\log \\sum_a \\exp Q(s, a) - Q(s, a_{\\text{data}})\\big)` (0: none).
+        It lowers the values of the actions the data do not take in a state and raises
+        the logged one's, so that the greedy policy stays where the data have evidence.
     network
         Shape of the Q-network (:class:`~policies.networks.QNetworkConfig`).
     """
@@ -165,6 +171,7 @@ class LearnerConfig:
     target_tau: float = 0.0
     loss: str = "huber"
     huber_delta: float = 1.0
+    cql_alpha: float = 0.0
     network: QNetworkConfig = field(default_factory=_default_network)
 
     def __post_init__(self) -> None:
@@ -177,8 +184,10 @@ class LearnerConfig:
         for name in ("learning_rate", "adam_eps", "huber_delta"):
             if not getattr(self, name) > 0.0:
                 raise InputError(f"learner {name} is {getattr(self, name)!r}: it must be > 0")
-        if not self.l2 >= 0.0:
-            raise InputError(f"learner l2 is {self.l2!r}: it must be >= 0")
+        for name in ("l2", "cql_alpha"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise InputError(f"learner {name} is {value!r}: it must be a finite number >= 0")
         if not 0.0 <= self.target_tau <= 1.0:
             raise InputError(f"learner target_tau is {self.target_tau!r}: it must lie in [0, 1]")
         if self.loss not in TD_LOSSES:
@@ -303,10 +312,26 @@ class Learner:
             return huber_loss(q, y, reduction="none", delta=self.config.huber_delta)
         return mse_loss(q, y, reduction="none")
 
-    def td_terms(self, q: Tensor, y: Tensor, weights: Tensor) -> Loss:
+    def td_terms(self, q: Tensor, y: Tensor, weights: Tensor, q_all: Tensor | None = None) -> Loss:
         """:class:`Loss` of the importance-weighted mean TD loss :math:`\\frac1B\\sum_i w_i\\,
-        \\ell(y_i - Q_i)`."""
-        return Loss(total=(weights * self.td_loss(q, y)).mean(), q=q.detach(), td=(y - q).detach())
+        \\ell(y_i - Q_i)`, plus the conservative term :meth:`conservative_gap` times
+        ``cql_alpha`` when that is > 0 (``q_all`` (B, A): the online Q(s, ·) that gave ``q``)."""
+        per_sample = self.td_loss(q, y)
+        terms: dict[str, Tensor] = {}
+        if self.config.cql_alpha > 0.0:
+            if q_all is None:
+                raise InputError(f"{type(self).__name__}: cql_alpha needs Q(s, ·) of the batch")
+            gap = self.conservative_gap(q_all, q)
+            terms = {"td_loss": (weights * per_sample).mean(), "cql_gap": (weights * gap).mean()}
+            per_sample = per_sample + self.config.cql_alpha * gap
+        return Loss((weights * per_sample).mean(), q.detach(), (y - q).detach(), terms)
+
+    @staticmethod
+    def conservative_gap(q_all: Tensor, q: Tensor) -> Tensor:
+        """(B,) :math:`\\log \\sum_a \\exp Q(s, a) - Q(s, a_{\\text{data}})` ≥ 0, CQL's
+        regulariser: its gradient lowers every action's value by its softmax weight and
+        raises the logged action's by 1 − its weight."""
+        return torch.logsumexp(q_all, dim=1) - q
 
     # ------------------------------------------------------------------ training
     def tensors(self, batch: Batch) -> TensorBatch:

@@ -56,10 +56,11 @@ class DQN(Learner):
 
     def compute_loss(self, t: TensorBatch) -> Loss:
         """Weighted TD loss of Q(s, a) against :meth:`compute_target` (no gradient through y)."""
-        q = self.online(t.obs)[:, 0].gather(1, t.action[:, None]).squeeze(1)
+        q_all = self.online(t.obs)[:, 0]
+        q = q_all.gather(1, t.action[:, None]).squeeze(1)
         with torch.no_grad():
             y = self.compute_target(t)
-        return self.td_terms(q, y, t.weights)
+        return self.td_terms(q, y, t.weights, q_all)
 
 
 class DoubleDQN(DQN):

@@ -90,7 +90,7 @@ class REM(DQN):
         q = q_mix.gather(1, t.action[:, None]).squeeze(1)
         with torch.no_grad():
             y = self.compute_target(t, alpha)
-        return self.td_terms(q, y, t.weights)
+        return self.td_terms(q, y, t.weights, q_mix)
 
     def update(self, batch: Batch, alpha: ArrayLike | None = None) -> dict[str, float]:
         """One REM step; α drawn from :attr:`generator` unless given."""
