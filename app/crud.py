@@ -18,7 +18,7 @@ from sqlalchemy.orm import Session
 from app.db import utcnow
 from app.errors import ConflictError, NotFoundError
 from app.jobs import JobModel, append_log
-from app.models import ApiKey, Base, DataSet, Policy, Report, Schedule, TrainingRun
+from app.models import ApiKey, Base, DataSet, DataSetJob, Policy, Report, Schedule, TrainingRun
 from app.schemas import RUN_FIELDS
 from app.security import SHOWN_CHARACTERS, hash_key, legacy_hash, new_key
 from policies.training import TrainConfig
@@ -27,17 +27,21 @@ __all__ = [
     "JOB_KINDS",
     "add_api_key",
     "add_training_run",
+    "cancel_dataset_job",
     "cancel_job",
     "cancel_training_run",
     "count_api_keys",
     "create_api_key",
     "find_api_key",
     "get_dataset",
+    "get_dataset_job",
     "get_policy",
     "get_report",
     "get_schedule",
     "get_training_run",
+    "latest_dataset_jobs",
     "list_api_keys",
+    "list_dataset_jobs",
     "list_datasets",
     "list_policies",
     "list_reports",
@@ -250,7 +254,7 @@ def add_training_run(
 
 def _cancel(
     session: Session, model: JobModel, ident: str, what: str, short: str
-) -> TrainingRun | Report:
+) -> TrainingRun | Report | DataSetJob:
     """Cancel the job ``ident`` of ``model``: a queued one at once, a running one by asking
     its worker; :class:`NotFoundError` / :class:`ConflictError` otherwise."""
     job = _get(session, model, ident, what)
@@ -294,6 +298,7 @@ def cancel_training_run(session: Session, ident: str) -> TrainingRun:
 JOB_KINDS: dict[str, tuple[JobModel, str, str]] = {
     "training_run": (TrainingRun, "training run", "run"),
     "report": (Report, "report", "report"),
+    "dataset_job": (DataSetJob, "data-set job", "job"),
 }
 
 
@@ -303,6 +308,40 @@ def cancel_job(session: Session, kind: str, ident: str) -> Report:
     job = _cancel(session, model, ident, what, short)
     assert isinstance(job, Report)
     return job
+
+
+def cancel_dataset_job(session: Session, ident: str) -> DataSetJob:
+    """Cancel a queued data-set job at once, or ask the worker of a running one to stop
+    (at its next generated day or forecaster model); see :func:`cancel_training_run`."""
+    job = _cancel(session, DataSetJob, ident, "data-set job", "job")
+    assert isinstance(job, DataSetJob)
+    return job
+
+
+# --------------------------------------------------------------------------- data-set jobs
+def get_dataset_job(session: Session, ident: str) -> DataSetJob:
+    """The data-set job ``ident``; :class:`NotFoundError` otherwise."""
+    return _get(session, DataSetJob, ident, "data-set job")
+
+
+def list_dataset_jobs(
+    session: Session, limit: int, offset: int, state: str | None = None
+) -> tuple[list[DataSetJob], int]:
+    """A page of data-set jobs (of ``state``, if given), newest first, and their total."""
+    where = [DataSetJob.state == state] if state is not None else []
+    return _page(session, DataSetJob, limit, offset, where)
+
+
+def latest_dataset_jobs(session: Session, dataset_ids: Sequence[str]) -> dict[str, DataSetJob]:
+    """The newest job of each of ``dataset_ids`` that has one (what its forecaster is)."""
+    if not dataset_ids:
+        return {}
+    rows = session.scalars(
+        select(DataSetJob)
+        .where(DataSetJob.dataset_id.in_(list(dataset_ids)))
+        .order_by(DataSetJob.created_at, DataSetJob.id)
+    )
+    return {row.dataset_id: row for row in rows if row.dataset_id is not None}
 
 
 # --------------------------------------------------------------------------- reports

@@ -5,7 +5,9 @@ An upload goes through :func:`simulator.scada.import_scada`, the validated impor
 ``repair``, and nothing is written then — neither the data set nor a row. The data set is
 written atomically into ``<data dir>/datasets/<id>/``; the uploaded file itself is kept
 only while it is imported. The import runs outside any database transaction (on SQLite
-none holds the write lock meanwhile); only the row's insert is one.
+none holds the write lock meanwhile); only the row's insert is one, together with the
+job that trains the set's demand forecaster (:func:`app.dataset_jobs.queue_forecaster`):
+the upload answers at once, and ``GET /v1/datasets/{id}`` shows that job's state.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from typing import Any, BinaryIO
 from sqlalchemy.orm import Session, sessionmaker
 
 from app.crud import new_id
+from app.dataset_jobs import queue_forecaster
 from app.errors import FieldError
 from app.models import DataSet
 from app.settings import Settings
@@ -27,7 +30,7 @@ from simulator.errors import InputError
 from simulator.problem import ProblemConfig
 from simulator.scada import ImportConfig, import_scada
 
-__all__ = ["LOG_SUFFIXES", "import_upload", "register_dataset"]
+__all__ = ["LOG_SUFFIXES", "count_days", "import_upload", "register_dataset"]
 
 #: File name endings of the logs the importer reads.
 LOG_SUFFIXES = (".csv", ".parquet")
@@ -38,7 +41,8 @@ _MAX_NAME = 100
 _PARQUET_MAGIC = b"PAR1"
 
 
-def _days_per_split(dataset: Dataset) -> dict[str, int]:
+def count_days(dataset: Dataset) -> dict[str, int]:
+    """Complete operating days (episodes of the decision problem) in each split."""
     problem = ProblemConfig()
     days = {}
     for split in SPLITS:
@@ -77,7 +81,7 @@ def register_dataset(
         first_timestamp=str(manifest.get("first_timestamp")),
         last_timestamp=str(manifest.get("last_timestamp")),
         rows_per_split={k: int(v) for k, v in dict(manifest.get("rows_per_split", {})).items()},
-        days_per_split=days_per_split if days_per_split is not None else _days_per_split(dataset),
+        days_per_split=days_per_split if days_per_split is not None else count_days(dataset),
         import_report=import_report or {},
     )
     session.add(row)
@@ -115,6 +119,9 @@ def import_upload(
     in a session of ``sessions`` of its own, so that the data set on disk and its row
     come together: when the commit fails, the data set is removed again.
 
+    A set long enough for a demand forecaster gets a job that trains one, queued in the
+    same transaction.
+
     Raises
     ------
     FieldError
@@ -147,12 +154,13 @@ def import_upload(
             "derived": list(report.derived),
         }
         try:
-            days = _days_per_split(report.dataset)
+            days = count_days(report.dataset)
             with sessions() as session:
                 row = register_dataset(
                     session, settings, report.dataset, name=name or Path(log_name).stem,
                     ident=ident, import_report=summary, days_per_split=days,
                 )  # fmt: skip
+                queue_forecaster(session, settings, row)
                 session.commit()
         except BaseException:
             shutil.rmtree(target, ignore_errors=True)

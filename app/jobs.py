@@ -26,7 +26,7 @@ from sqlalchemy import func, literal, select, update
 from sqlalchemy.orm import Session
 
 from app.db import UTCDateTime, utcnow
-from app.models import Report, TrainingRun
+from app.models import DataSetJob, Report, TrainingRun
 
 __all__ = [
     "LOG_LINES",
@@ -44,7 +44,7 @@ __all__ = [
 #: Lines of a job's log that are kept (the oldest go first).
 LOG_LINES = 200
 #: The tables that are jobs.
-JobModel = type[TrainingRun] | type[Report]
+JobModel = type[TrainingRun] | type[Report] | type[DataSetJob]
 _NO_SYNC = {"synchronize_session": False}
 
 

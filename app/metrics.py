@@ -30,7 +30,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from app.jobs import JobModel
-from app.models import JOB_STATES, Report, TrainingRun
+from app.models import JOB_STATES, DataSetJob, Report, TrainingRun
 
 __all__ = [
     "LATENCY_BUCKETS_S",
@@ -43,7 +43,11 @@ __all__ = [
 
 #: Histogram buckets of the request latency (s): fine below 20 ms, the recommendation goal.
 LATENCY_BUCKETS_S = (0.001, 0.0025, 0.005, 0.01, 0.02, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 10.0)
-_JOB_KINDS: dict[str, JobModel] = {"training_run": TrainingRun, "report": Report}
+_JOB_KINDS: dict[str, JobModel] = {
+    "training_run": TrainingRun,
+    "report": Report,
+    "dataset_job": DataSetJob,
+}
 
 
 class JobsCollector:

@@ -3,7 +3,7 @@
 Large artifacts (data sets, checkpoints, policy weights, reports) stay on disk under the
 data dir; a row keeps their path (relative to the data dir) and their SHA-256.
 
-A *job* (training run, report) is a row with a :data:`JOB_STATES` state, progress
+A *job* (training run, report, data-set job) is a row with a :data:`JOB_STATES` state, progress
 (``step`` of ``steps``), a heartbeat, a log tail, a result and an error; the queue
 operations on them are in :mod:`app.jobs`.
 """
@@ -24,6 +24,7 @@ __all__ = [
     "ApiKey",
     "Base",
     "DataSet",
+    "DataSetJob",
     "JobMixin",
     "Policy",
     "Report",
@@ -174,6 +175,29 @@ class Report(JobMixin, Base):
     sha256: Mapped[str | None] = mapped_column(String(_HASH), default=None)
     html_path: Mapped[str | None] = mapped_column(String(_PATH), default=None)
     html_sha256: Mapped[str | None] = mapped_column(String(_HASH), default=None)
+
+
+class DataSetJob(JobMixin, Base):
+    """A data-set job: generate a set and train its forecaster (``generate``), or train
+    the demand forecaster of a registered set (``forecaster``).
+
+    ``dataset_id`` is the set the job made (set when a ``generate`` job registered it, in
+    the same transaction) or trains the forecaster of. Progress (``step`` of ``steps``)
+    counts the generated days, then the forecaster's model fits.
+    """
+
+    __tablename__ = "dataset_jobs"
+    __table_args__ = (Index("ix_dataset_jobs_state_created", "state", "created_at"),)
+
+    id: Mapped[str] = mapped_column(String(_ID), primary_key=True)
+    #: ``generate`` or ``forecaster``.
+    kind: Mapped[str] = mapped_column(String(16))
+    name: Mapped[str] = mapped_column(String(200))
+    #: What was asked (the generation's configuration; {} for a forecaster job).
+    request: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
+    dataset_id: Mapped[str | None] = mapped_column(
+        ForeignKey("datasets.id", ondelete="CASCADE"), default=None, index=True
+    )
 
 
 class Schedule(Base):

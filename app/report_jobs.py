@@ -2,7 +2,8 @@
 
 :func:`submit_report` refuses, before a row is written, what would make the job fail at
 once: an unknown data set, a period without a complete day, more days than it holds, an
-unknown policy, two policies of one name. :func:`build_report` is what a worker runs:
+unknown policy, two policies of one name, an ``mpc`` whose forecaster is not ready or
+whose period has no demand history. :func:`build_report` is what a worker runs:
 :func:`policies.catalog.evaluate_spec` for each policy, the optimum if asked
 (:func:`policies.catalog.evaluate_optimum`), then :func:`app.reports.write_report` into
 ``<data dir>/reports/<id>/`` (``report.json``, ``report.html``, ``charts/``), written
@@ -22,6 +23,7 @@ from sqlalchemy.orm import Session
 
 from app import crud
 from app.artifacts import json_safe
+from app.dataset_jobs import forecaster_status
 from app.errors import ConflictError, FieldError, NotFoundError
 from app.jobs import append_log
 from app.models import DataSet, Report
@@ -37,7 +39,7 @@ from policies.catalog import (
     evaluate_spec,
 )
 from policies.evaluation import RECORDED, EvalConfig
-from policies.mpc import FORECASTER_FILE, is_mpc_spec, mpc_options
+from policies.mpc import is_mpc_spec, mpc_options
 from simulator.dataset import MANIFEST_FILE, Dataset, read_dataset
 from simulator.errors import InputError
 from simulator.files import file_sha256
@@ -94,20 +96,34 @@ def _specs(session: Session, settings: Settings, request: ReportCreate) -> list[
     ]
 
 
-def _check_prerequisites(settings: Settings, dataset: DataSet, specs: list[str]) -> None:
+def _check_prerequisites(
+    session: Session, settings: Settings, dataset: DataSet, period: str, specs: list[str]
+) -> None:
     """What a report's policies need beside their spec: an ``mpc`` that forecasts needs the
-    data set's forecaster (``pumpsched forecast train``); 422 on ``policies.<i>``."""
-    folder = settings.resolve(dataset.path)
+    data set's forecaster, ready (:func:`app.dataset_jobs.forecaster_status`), and 7 days of
+    demand before the first day it plans (so not the train split, which starts the set);
+    422 on ``policies.<i>`` or ``period``."""
+    status = None
     for i, spec in enumerate(specs):
         text = spec.removeprefix(SHIELD_PREFIX).strip()
         if not is_mpc_spec(text) or "perfect" in mpc_options(text):
             continue
-        if not (folder / FORECASTER_FILE).is_file():
-            field = f"policies.{i}"
+        field = f"policies.{i}"
+        if status is None:
+            job = crud.latest_dataset_jobs(session, [dataset.id]).get(dataset.id)
+            status = forecaster_status(settings, dataset, job)
+        if status.state != "ready":
             raise FieldError(
                 field,
-                f"{field} {text!r}: data set {dataset.id!r} has no demand forecaster "
-                f"(train one with `pumpsched forecast train`), or use mpc:perfect",
+                f"{field} {text!r}: the demand forecaster of data set {dataset.id!r} is "
+                f"{status.state}: {status.detail}; or use mpc:perfect",
+            )
+        if period in ("train", "all"):
+            raise FieldError(
+                "period",
+                f"period {period!r}: {field} {text!r} forecasts each day from the 7 days of "
+                "demand before it, and this period starts on the data set's first day; "
+                "evaluate on eval or test (a set of 2 or 3 years), or use mpc:perfect",
             )
 
 
@@ -136,7 +152,7 @@ def submit_report(session: Session, settings: Settings, request: ReportCreate) -
             f"holds {available} complete days; give at most {available}",
         )
     specs = _specs(session, settings, request)
-    _check_prerequisites(settings, dataset, specs)
+    _check_prerequisites(session, settings, dataset, request.period, specs)
     session.commit()  # loading the artifacts takes a while: not under SQLite's write lock
     names: dict[str, int] = {}
     for i, spec in enumerate(specs):

@@ -10,16 +10,22 @@ from dataclasses import fields
 from datetime import datetime
 from typing import Any, Generic, Literal, TypeVar, get_args
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, field_validator
 
-from app.models import JOB_STATES, ApiKey, DataSet, Policy, TrainingRun
+from app.models import JOB_STATES, ApiKey, DataSet, DataSetJob, Policy, TrainingRun
 from app.security import ROLES
 from policies.evaluation import is_safe
 from policies.replay import REPLAYS
 from policies.training import TRAIN_ALGORITHMS, TrainConfig
+from simulator.errors import InputError
+from simulator.generate import GenerateConfig
+from simulator.scada import ImportConfig
+from simulator.schedule import parse_timestamp
 from simulator.transitions import ALL_REWARD_KINDS
 
 __all__ = [
+    "MAX_GENERATE_DAYS",
+    "MAX_GENERATE_YEARS",
     "MAX_KEY_NAME",
     "MAX_PAGE",
     "MAX_STEPS",
@@ -29,8 +35,11 @@ __all__ = [
     "ApiKeyCreated",
     "ApiKeyOut",
     "ArtifactOut",
+    "DataSetGenerate",
+    "DataSetJobOut",
     "DataSetOut",
     "ErrorOut",
+    "ForecasterOut",
     "HealthOut",
     "ImportSummary",
     "JobState",
@@ -106,6 +115,26 @@ class ImportSummary(BaseModel):
     derived: list[str] = Field(default_factory=list, description="columns made by the import")
 
 
+ForecasterState = Literal[
+    "ready", "queued", "running", "failed", "cancelled", "missing", "unavailable"
+]
+
+
+class ForecasterOut(BaseModel):
+    """The data set's demand forecaster, which ``mpc`` (without ``:perfect``) plans on."""
+
+    state: ForecasterState = Field(
+        description="ready (trained: mpc may run on the set); queued or running (its job, "
+        "job_id, trains it); failed or cancelled (that job's end; error says why); missing "
+        "(never trained: POST /v1/datasets/{id}/forecaster); unavailable (too few training "
+        "days to learn from)"
+    )
+    job_id: str | None = Field(description="the data-set job that trains or trained it")
+    progress: ProgressOut | None = Field(description="that job's progress")
+    error: str | None = Field(description="why that job failed")
+    detail: str = Field(description="the state in words, with what to do next")
+
+
 class DataSetOut(BaseModel):
     """An operation data set (1 row per step: level m, demand m³/h, pump, energy kWh …)."""
 
@@ -124,11 +153,12 @@ class DataSetOut(BaseModel):
         description="complete operating days per split (train, eval, test)"
     )
     import_report: ImportSummary
+    forecaster: ForecasterOut
     created_at: datetime
 
     @classmethod
-    def of(cls, row: DataSet) -> DataSetOut:
-        """The answer for a data-set row."""
+    def of(cls, row: DataSet, forecaster: ForecasterOut) -> DataSetOut:
+        """The answer for a data-set row and the state of its forecaster."""
         return cls(
             id=row.id, name=row.name, source=row.source, origin=row.origin,
             origin_sha256=row.origin_sha256, sha256=row.sha256, rows=row.rows,
@@ -136,8 +166,88 @@ class DataSetOut(BaseModel):
             last_timestamp=row.last_timestamp, rows_per_split=row.rows_per_split,
             days_per_split=row.days_per_split,
             import_report=ImportSummary.model_validate(row.import_report),
-            created_at=row.created_at,
+            forecaster=forecaster, created_at=row.created_at,
         )  # fmt: skip
+
+
+#: Longest generated data set (years; 5 years take about a minute to generate).
+MAX_GENERATE_YEARS = 5
+#: Longest generated data set given in days.
+MAX_GENERATE_DAYS = 5 * 366
+_NO_CONTROL = r"^[^\x00-\x1f\x7f]*$"
+_START_YEARS = (1970, 2199)
+
+
+class DataSetGenerate(BaseModel):
+    """``POST /v1/datasets/generate``: what ``pumpsched data generate`` makes, as a job."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    years: int | None = Field(
+        default=None, ge=1, le=MAX_GENERATE_YEARS,
+        description="length in years (365 days, +1 per leap day): year 1 is the train split, "
+        "2 eval, 3 and later test; default 3 unless days is given",
+        examples=[3],
+    )  # fmt: skip
+    days: int | None = Field(
+        default=None, ge=1, le=MAX_GENERATE_DAYS,
+        description="length in days instead of years (not both); a forecaster needs at least "
+        "8 days of the train split",
+    )  # fmt: skip
+    seed: int = Field(
+        default=0, ge=0, le=_MAX_SEED,
+        description="seed of the demand, the operators' variability and the sensor noise",
+    )  # fmt: skip
+    start: str = Field(
+        default=GenerateConfig.start, min_length=1, max_length=64,
+        description="first day, ISO 8601 (2019-01-01, 2019-01-01T00:00); plant standard time, "
+        "an offset (Z, +02:00) is converted to it; the set starts at that day's 00:00",
+        examples=["2019-01-01"],
+    )  # fmt: skip
+    initial_level_m: float = Field(
+        default=GenerateConfig.initial_level_m, ge=0, le=10, allow_inf_nan=False,
+        description="tank level at the start (m above the bottom)",
+    )  # fmt: skip
+    name: str | None = Field(
+        default=None, min_length=1, max_length=200, pattern=_NO_CONTROL,
+        description="label (default generated-<years>y-s<seed> or generated-<days>d-s<seed>)",
+    )  # fmt: skip
+
+    @field_validator("days")
+    @classmethod
+    def _one_length(cls, value: int | None, info: ValidationInfo) -> int | None:
+        if value is not None and info.data.get("years") is not None:
+            raise ValueError("days: give years or days, not both")
+        return value
+
+    @field_validator("start")
+    @classmethod
+    def _start(cls, value: str) -> str:
+        try:
+            stamp = parse_timestamp(value, "start", ImportConfig().utc_offset_hours)
+        except InputError as exc:
+            raise ValueError(str(exc)) from None
+        first, last = _START_YEARS
+        if not first <= stamp.year <= last:
+            raise ValueError(f"start {value!r}: give a day from {first} to {last}")
+        return stamp.isoformat()
+
+    def config(self) -> GenerateConfig:
+        """The generator's configuration (:class:`InputError` if it refuses it)."""
+        years = GenerateConfig.years if self.years is None else self.years
+        return GenerateConfig(
+            years=years, days=self.days, seed=self.seed, start=self.start,
+            initial_level_m=self.initial_level_m,
+        )  # fmt: skip
+
+    def label(self) -> str:
+        """The data set's name: ``name`` or one made from the length and the seed."""
+        if self.name:
+            return self.name
+        if self.days is not None:
+            return f"generated-{self.days}d-s{self.seed}"
+        years = GenerateConfig.years if self.years is None else self.years
+        return f"generated-{years}y-s{self.seed}"
 
 
 # --------------------------------------------------------------------------- policies
@@ -300,6 +410,11 @@ class ProgressOut(BaseModel):
     steps: int = Field(description="updates in all")
     fraction: float = Field(ge=0, le=1)
 
+    @classmethod
+    def of(cls, step: int, steps: int) -> ProgressOut:
+        """``step`` of ``steps`` done."""
+        return cls(step=step, steps=steps, fraction=min(1.0, step / max(steps, 1)))
+
 
 class TrainingRunOut(BaseModel):
     """A training job and its state."""
@@ -350,6 +465,59 @@ class TrainingRunOut(BaseModel):
             started_at=row.started_at, heartbeat_at=row.heartbeat_at,
             finished_at=row.finished_at, log=row.log.splitlines(), result=row.result,
             error=row.error, policy_id=row.policy.id if row.policy is not None else None,
+        )  # fmt: skip
+
+
+# --------------------------------------------------------------------------- data-set jobs
+class DataSetJobOut(BaseModel):
+    """A data-set job: generating a set (``generate``) and training its forecaster, or
+    training the forecaster of a registered set (``forecaster``)."""
+
+    id: str
+    kind: Literal["generate", "forecaster"]
+    name: str
+    state: JobState
+    phase: Literal["generating", "forecaster"] = Field(
+        description="generating (the days of the set; it is registered at the end of this "
+        "phase) or forecaster (its model fits)"
+    )
+    dataset_id: str | None = Field(
+        description="the data set (GET /v1/datasets/{id}): for a generate job, set once the "
+        "generated set is registered"
+    )
+    request: dict[str, Any] = Field(description="the generation asked for ({} for forecaster)")
+    progress: ProgressOut = Field(
+        description="generated days, then the forecaster's model fits (6 of the P10/P50/P90 "
+        "forecaster: calibration, then the final fit)"
+    )
+    attempts: int
+    worker_id: str | None
+    cancel_requested: bool
+    created_at: datetime
+    started_at: datetime | None
+    heartbeat_at: datetime | None
+    finished_at: datetime | None
+    log: list[str] = Field(description="last lines of the job's log")
+    result: dict[str, Any] | None = Field(
+        description="on success: the data set's id, rows and days, the generation's and the "
+        "forecaster's seconds"
+    )
+    error: str | None
+
+    @classmethod
+    def of(cls, row: DataSetJob) -> DataSetJobOut:
+        """The answer for a data-set job's row."""
+        generating = row.kind == "generate" and row.dataset_id is None
+        return cls(
+            id=row.id, kind=row.kind, name=row.name,  # type: ignore[arg-type]
+            state=row.state,  # type: ignore[arg-type]
+            phase="generating" if generating else "forecaster", dataset_id=row.dataset_id,
+            request=row.request, progress=ProgressOut.of(row.step, row.steps),
+            attempts=row.attempts, worker_id=row.worker_id,
+            cancel_requested=row.cancel_requested, created_at=row.created_at,
+            started_at=row.started_at, heartbeat_at=row.heartbeat_at,
+            finished_at=row.finished_at, log=row.log.splitlines(), result=row.result,
+            error=row.error,
         )  # fmt: skip
 
 

@@ -129,6 +129,13 @@ class Settings(BaseSettings):
         description="demand forecaster (pumpsched forecast train) for schedules without a "
         "forecast; default DATA_DIR/forecaster.joblib when it exists",
     )
+    forecast_max_rows: int = Field(
+        default=300_000,
+        ge=1_000,
+        le=10_000_000,
+        description="training rows of a data set's demand forecaster (the jobs that register "
+        "a data set train one; policies.forecast.ForecastConfig.max_rows): fewer fit faster",
+    )
 
     _secret: bytes | None = PrivateAttr(default=None)
 

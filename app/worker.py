@@ -18,6 +18,13 @@ A report (:mod:`app.report_jobs`) is claimed before a training run; the monitor 
 it too, its progress is the number of policies evaluated, and a cancel or a stop takes
 effect after the current evaluation. A requeued report starts again from scratch.
 
+A data-set job (:mod:`app.dataset_jobs`) is claimed after the reports and before the
+training runs: a ``generate`` job generates its days (a cancel or a stop takes effect after
+the current day; nothing is registered then), registers the set and trains its demand
+forecaster; a ``forecaster`` job only trains the forecaster (a cancel or a stop takes
+effect before the next model fit). A requeued job generates again unless its set was
+registered, and trains the forecaster from scratch.
+
 A requeued run resumes with ``resume=True`` from its run directory's ``checkpoint.pt``
 (the same result as an unbroken run); a run that died before its first checkpoint starts
 afresh in an emptied directory. On success, ``policy.pt`` becomes a policy row with its
@@ -53,10 +60,11 @@ from sqlalchemy import Engine
 from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
-from app import jobs
+from app import dataset_jobs, jobs
 from app.artifacts import json_safe, register_policy
+from app.datasets import count_days, register_dataset
 from app.db import make_engine, make_sessionmaker
-from app.models import Report, TrainingRun
+from app.models import DataSet, DataSetJob, Report, TrainingRun
 from app.report_jobs import build_report, prepare_report
 from app.runs import train_config
 from app.settings import Settings
@@ -259,7 +267,7 @@ class Worker:
         """Take back the jobs (runs and reports) whose worker died (see
         :func:`app.jobs.requeue_stale`)."""
         taken: list[jobs.Requeued] = []
-        for model in (TrainingRun, Report):
+        for model in (TrainingRun, Report, DataSetJob):
             with self.sessions.begin() as session:
                 taken += jobs.requeue_stale(
                     session, model, self.settings.stale_seconds, self.settings.max_attempts
@@ -276,9 +284,14 @@ class Worker:
         with self.sessions.begin() as session:
             return jobs.claim_next(session, Report, self.id)
 
+    def claim_dataset_job(self) -> str | None:
+        """Claim the oldest queued data-set job; its id, or ``None`` when none is queued."""
+        with self.sessions.begin() as session:
+            return jobs.claim_next(session, DataSetJob, self.id)
+
     def run_once(self) -> str | None:
-        """Requeue stale jobs, then claim one job — a report before a training run (reports
-        are shorter) — and run it to its end; its id."""
+        """Requeue stale jobs, then claim one job — a report, else a data-set job, else a
+        training run (the shorter kinds first) — and run it to its end; its id."""
         for job in self.requeue_stale():
             print(
                 f"pumpsched worker {self.id}: job {job.id} of {job.worker_id} "
@@ -289,6 +302,10 @@ class Worker:
         if report is not None:
             self.execute_report(report)
             return report
+        dataset_job = self.claim_dataset_job()
+        if dataset_job is not None:
+            self.execute_dataset_job(dataset_job)
+            return dataset_job
         ident = self.claim()
         if ident is not None:
             self.execute(ident)
@@ -374,7 +391,7 @@ class Worker:
                 **values,
             )  # fmt: skip
         if not done:
-            noun = "run" if model is TrainingRun else "report"
+            noun = {TrainingRun: "run", Report: "report"}.get(model, "data-set job")
             lost = f"pumpsched worker {self.id}: lost {noun} {ident} before it ended"
             print(lost, file=sys.stderr)
 
@@ -531,6 +548,108 @@ class Worker:
             )  # fmt: skip
         finally:
             torch.set_num_threads(threads)
+
+    # ------------------------------------------------------------------ one data-set job
+    def _generate(self, job: DataSetJob, monitor: _Monitor) -> str:
+        """Generate ``job``'s set and register it (linked to the job in the same
+        transaction); the set's id."""
+        check = self._check(monitor)
+
+        def day(done: int) -> None:
+            monitor.step += done
+            check()
+
+        monitor.step = 0
+        asked = job.request
+        monitor.add(
+            f"generating {asked['n_days']} days from {asked['start']}, seed {asked['seed']}"
+        )
+        dataset = dataset_jobs.generate(self.settings, job, day)
+        seconds = dataset.manifest.get("generation_seconds")
+        monitor.add(f"generated {len(dataset.frame):,} rows in {seconds} s")
+        try:
+            days = count_days(dataset)
+            check()
+            with self.sessions.begin() as session:
+                row = register_dataset(
+                    session, self.settings, dataset, name=job.name, ident=job.id,
+                    days_per_split=days,
+                )  # fmt: skip
+                if not dataset_jobs.link_dataset(session, job.id, self.id, row.id):
+                    raise JobLostError
+        except JobLostError:
+            raise  # another worker owns the job (and the folder) now
+        except BaseException:
+            dataset_jobs.discard(self.settings, job)
+            raise
+        where = self.settings.stored_path(self.settings.datasets_dir / job.id)
+        monitor.add(f"registered data set {job.id} ({where}): {days}")
+        return job.id
+
+    def _forecaster(self, dataset_id: str, base: int, monitor: _Monitor) -> dict[str, Any]:
+        """Train the forecaster of ``dataset_id``; progress ``base`` + the fits done."""
+        check = self._check(monitor)
+        with self.sessions() as session:
+            row = session.get(DataSet, dataset_id)
+            if row is None:
+                raise InputError(f"data set {dataset_id} is no longer registered")
+            folder, sha256 = self.settings.resolve(row.path), row.sha256
+        total = dataset_jobs.forecaster_fits(dataset_jobs.forecast_config(self.settings))
+
+        def fits(done: int) -> None:
+            if done > monitor.step - base:
+                monitor.add(f"forecaster: {done} of {total} model fits done")
+            monitor.step = base + done
+            check()
+
+        monitor.add(f"training the demand forecaster of data set {dataset_id} on its train split")
+        figures = dataset_jobs.fit_forecaster(self.settings, folder, dataset_id, sha256, fits)
+        monitor.add(f"forecaster trained in {figures['fit_seconds']} s → {figures['file']}")
+        return figures
+
+    def execute_dataset_job(self, ident: str) -> str:
+        """Run the claimed data-set job ``ident`` to its end; returns its final state."""
+        with self.sessions() as session:
+            job = session.get(DataSetJob, ident)
+            assert job is not None and job.worker_id == self.id
+            session.expunge(job)
+        monitor = _Monitor(self, ident, job.log, Path(os.devnull), model=DataSetJob)
+        monitor.add(f"claimed by worker {self.id} (attempt {job.attempts})")
+        monitor.start()
+
+        def work() -> str:
+            dataset_id, base = job.dataset_id, 0
+            result: dict[str, Any] = {}
+            wanted = job.kind == "forecaster" or bool(job.request.get("forecaster"))
+            if job.kind == "generate":
+                base = int(job.request["n_days"])
+                if dataset_id is None:
+                    dataset_id = self._generate(job, monitor)
+                else:
+                    monitor.add(f"data set {dataset_id} was registered already: the forecaster")
+                monitor.step = base
+                result["dataset_id"] = dataset_id
+            if wanted:
+                assert dataset_id is not None
+                result["forecaster"] = self._forecaster(dataset_id, base, monitor)
+            elif job.kind == "generate":
+                monitor.add("no forecaster: the set is too short to learn one from")
+            monitor.finish()
+            monitor.add("succeeded")
+            with self.sessions.begin() as session:
+                done = jobs.finish(
+                    session, DataSetJob, ident, self.id, "succeeded", step=job.steps,
+                    log=monitor.log, result=json_safe(result),
+                )  # fmt: skip
+            return "succeeded" if done else "lost"
+
+        return self._settle(
+            DataSetJob, ident, monitor, work,
+            cancelled=lambda: f"cancelled at step {monitor.step} of {job.steps}",
+            released=lambda: (
+                0, f"released: worker {self.id} is stopping (the job starts its phase again)"
+            ),
+        )  # fmt: skip
 
 
 def install_stop_signals(stop: threading.Event) -> None:

@@ -59,7 +59,9 @@ def test_openapi_lists_the_routes_and_the_bearer_scheme(api):
         "/v1/datasets", "/v1/datasets/{dataset_id}", "/v1/recommendations", "/v1/schedules",
         "/v1/schedules/{schedule_id}", "/v1/reports", "/v1/reports/{report_id}",
         "/v1/reports/{report_id}/html", "/v1/reports/{report_id}/cancel",
-        "/v1/api-keys", "/v1/api-keys/{key_id}/revoke",
+        "/v1/api-keys", "/v1/api-keys/{key_id}/revoke", "/v1/datasets/generate",
+        "/v1/datasets/{dataset_id}/forecaster", "/v1/dataset-jobs", "/v1/dataset-jobs/{job_id}",
+        "/v1/dataset-jobs/{job_id}/cancel", "/v1/me",
     }  # fmt: skip
     assert schema["components"]["securitySchemes"]["HTTPBearer"] == {
         "type": "http", "scheme": "bearer",
@@ -75,14 +77,14 @@ def test_openapi_lists_the_routes_and_the_bearer_scheme(api):
 def test_healthz_checks_the_database(api, tmp_path):
     answer = api.get("/healthz", None)
     assert answer.status_code == 200
-    assert answer.json() == {"status": "ok", "database": "ok", "revision": "0001"}
+    assert answer.json() == {"status": "ok", "database": "ok", "revision": "0002"}
     bare = settings_for(tmp_path, f"sqlite:///{tmp_path / 'bare.db'}")
     with api_for_unmigrated(bare) as client:
         answer = client.get("/healthz")
     assert answer.status_code == 503
     assert answer.json() == {
         "status": "unavailable",
-        "database": "at revision None, expected 0001: run pumpsched db upgrade",
+        "database": "at revision None, expected 0002: run pumpsched db upgrade",
         "revision": None,
     }
 

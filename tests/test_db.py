@@ -55,8 +55,8 @@ def test_migrations_build_the_models_tables_and_go_back(empty_url, monkeypatch, 
     assert current_revision(engine) is None and tables(engine) == set()
     monkeypatch.setenv("PUMPSCHED_DATABASE_URL", empty_url)
     assert _main(["db", "upgrade"]) == 0
-    assert capsys.readouterr().out.strip().endswith("at revision 0001")
-    assert head_revision() == "0001" and current_revision(engine) == "0001"
+    assert capsys.readouterr().out.strip().endswith("at revision 0002")
+    assert head_revision() == "0002" and current_revision(engine) == "0002"
     assert tables(engine) == set(Base.metadata.tables) | {"alembic_version"}
     with engine.connect() as connection:  # the migration and the models agree
         assert compare_metadata(MigrationContext.configure(connection), Base.metadata) == []
@@ -65,7 +65,7 @@ def test_migrations_build_the_models_tables_and_go_back(empty_url, monkeypatch, 
     command.downgrade(config, "base")
     assert tables(engine) == {"alembic_version"} and current_revision(engine) is None
     command.upgrade(config, "head")
-    assert current_revision(engine) == "0001"
+    assert current_revision(engine) == "0002"
     engine.dispose()
 
 
@@ -207,7 +207,7 @@ def test_the_api_on_each_database(database_url, tmp_path, train_set):
     dataset_id = add_dataset(settings, train_set, "spring")
     with api_for(settings) as api:
         assert api.get("/healthz", None).json() == {
-            "status": "ok", "database": "ok", "revision": "0001"
+            "status": "ok", "database": "ok", "revision": "0002"
         }  # fmt: skip
         sets = api.get("/v1/datasets").json()
         assert sets["total"] == 1 and sets["items"][0]["days_per_split"] == {

@@ -7,7 +7,9 @@ from fastapi import APIRouter
 
 from app.api.routes import (
     api_keys,
+    dataset_jobs,
     datasets,
+    me,
     policies,
     recommendations,
     reports,
@@ -21,7 +23,9 @@ api_router = APIRouter(prefix="/v1")
 api_router.include_router(policies.router)
 api_router.include_router(training_runs.router)
 api_router.include_router(datasets.router)
+api_router.include_router(dataset_jobs.router)
 api_router.include_router(recommendations.router)
 api_router.include_router(schedules.router)
 api_router.include_router(reports.router)
 api_router.include_router(api_keys.router)
+api_router.include_router(me.router)

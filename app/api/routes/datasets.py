@@ -1,15 +1,24 @@
-"""``/v1/datasets``: upload a SCADA log as a data set (admin), list and read data sets."""
+"""``/v1/datasets``: upload a SCADA log as a data set or generate one (admin), train a set's
+demand forecaster (admin), list and read data sets (read)."""
 
 from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, File, Form, Path, Request, UploadFile, status
+from fastapi import APIRouter, File, Form, Path, Request, Response, UploadFile, status
 
-from app import crud, datasets
-from app.api.deps import AdminKey, Limit, Offset, ReadKey, SessionDep, SettingsDep
+from app import crud, dataset_jobs, datasets
+from app.api.deps import (
+    AdminKey,
+    Limit,
+    Offset,
+    ReadKey,
+    SessionDep,
+    SettingsDep,
+    WriteSessionDep,
+)
 from app.api.responses import errors
-from app.schemas import DataSetOut, Page
+from app.schemas import DataSetGenerate, DataSetJobOut, DataSetOut, Page
 from simulator.scada import ImportConfig
 
 __all__ = ["router"]
@@ -63,7 +72,8 @@ def upload_dataset(
     """Import a SCADA log through the validated importer of ``pumpsched data import``.
 
     A bad row refuses the whole log (422 naming its lines) unless ``repair``; nothing is
-    written then.
+    written then. The set is registered at once; a set of at least 8 training days also
+    gets a job that trains its demand forecaster (``forecaster`` in the answer: its state).
     """
     config = ImportConfig(max_gap_minutes=max_gap_minutes, max_fill_minutes=max_fill_minutes)
     row = datasets.import_upload(
@@ -75,19 +85,74 @@ def upload_dataset(
         repair=repair,
         config=config,
     )
-    return DataSetOut.of(row)
+    with request.app.state.read_sessions() as session:
+        return dataset_jobs.dataset_outs(session, settings, [row])[0]
+
+
+@router.post(
+    "/generate",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=DataSetJobOut,
+    responses=errors(400, 401, 403, 413),
+)
+def generate_dataset(
+    body: DataSetGenerate,
+    response: Response,
+    session: WriteSessionDep,
+    settings: SettingsDep,
+    _: AdminKey,
+) -> DataSetJobOut:
+    """Queue the generation of a data set (what ``pumpsched data generate`` makes: seeded
+    demand, the operator emulation, the EPANET simulator); a worker generates it, registers
+    it and trains its demand forecaster (poll ``GET /v1/dataset-jobs/{id}``; the set's id
+    is the job's)."""
+    row = dataset_jobs.submit_generate(session, settings, body)
+    session.commit()
+    response.headers["Location"] = f"/v1/dataset-jobs/{row.id}"
+    return DataSetJobOut.of(row)
 
 
 @router.get("", response_model=Page[DataSetOut], responses=errors(401, 403))
 def list_datasets(
-    session: SessionDep, _: ReadKey, limit: Limit = 100, offset: Offset = 0
+    session: SessionDep,
+    settings: SettingsDep,
+    _: ReadKey,
+    limit: Limit = 100,
+    offset: Offset = 0,
 ) -> Page[DataSetOut]:
-    """Data sets, newest first."""
+    """Data sets, newest first, each with the state of its demand forecaster."""
     rows, total = crud.list_datasets(session, limit, offset)
-    return Page[DataSetOut](items=[DataSetOut.of(row) for row in rows], total=total)
+    return Page[DataSetOut](items=dataset_jobs.dataset_outs(session, settings, rows), total=total)
 
 
 @router.get("/{dataset_id}", response_model=DataSetOut, responses=errors(401, 403, 404))
-def get_dataset(dataset_id: DataSetId, session: SessionDep, _: ReadKey) -> DataSetOut:
-    """One data set."""
-    return DataSetOut.of(crud.get_dataset(session, dataset_id))
+def get_dataset(
+    dataset_id: DataSetId, session: SessionDep, settings: SettingsDep, _: ReadKey
+) -> DataSetOut:
+    """One data set, with the state of its demand forecaster."""
+    row = crud.get_dataset(session, dataset_id)
+    return dataset_jobs.dataset_outs(session, settings, [row])[0]
+
+
+@router.post(
+    "/{dataset_id}/forecaster",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=DataSetJobOut,
+    responses=errors(401, 403, 404, 409),
+)
+def train_forecaster(
+    dataset_id: DataSetId,
+    response: Response,
+    session: WriteSessionDep,
+    settings: SettingsDep,
+    _: AdminKey,
+) -> DataSetJobOut:
+    """Queue the training of the set's demand forecaster (``mpc`` plans on it); 409 when it
+    is trained or being trained already, or when the set is too short to learn one."""
+    row = dataset_jobs.queue_forecaster(
+        session, settings, crud.get_dataset(session, dataset_id), asked=True
+    )
+    assert row is not None  # asked: refused with a ConflictError instead
+    session.commit()
+    response.headers["Location"] = f"/v1/dataset-jobs/{row.id}"
+    return DataSetJobOut.of(row)
