@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from simulator.choices import SPLITS
 from simulator.errors import InputError
 from simulator.files import file_sha256
 
@@ -79,8 +80,8 @@ COLUMNS = (
     "split",
 )
 _NUMERIC = ("tank_level_m", "demand_m3h", "flow_m3h", "power_kw", "energy_kwh")
-#: Year 1 trains, year 2 evaluates, year 3 (and any later one) is held out.
-SPLITS = ("train", "eval", "test")
+# SPLITS (simulator.choices): year 1 trains, year 2 evaluates, year 3 (and any later one)
+# is held out.
 
 
 @dataclass(frozen=True)

@@ -27,10 +27,9 @@ from simulator.decisions import DecisionConfig, DecisionTracker, MinuteView
 from simulator.env import DataSource, EnvConfig, PumpSchedulingEnv
 from simulator.errors import InputError
 from simulator.objective import ObjectiveConfig, day_end_reward, objective_rewards
+from simulator.registration import DECISION_ENV_ID, register_environments
 
 __all__ = ["DECISION_ENV_ID", "PumpSchedulingDecisionEnv"]
-
-DECISION_ENV_ID = "pumpsched/PumpSchedulingDecisions-v0"
 
 
 class PumpSchedulingDecisionEnv(gym.Env[NDArray[np.float32], np.int64]):
@@ -157,5 +156,4 @@ class PumpSchedulingDecisionEnv(gym.Env[NDArray[np.float32], np.int64]):
         self.minute.close()
 
 
-if DECISION_ENV_ID not in gym.registry:
-    gym.register(id=DECISION_ENV_ID, entry_point="simulator.decision_env:PumpSchedulingDecisionEnv")
+register_environments()

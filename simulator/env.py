@@ -1,10 +1,11 @@
 """The pump-scheduling POMDP as a Gymnasium environment, and a lockstep vector of day episodes.
 
-``gymnasium.make("pumpsched/PumpScheduling-v0")`` (registered when :mod:`simulator` is
-imported) gives :class:`PumpSchedulingEnv`: one operating day (1,440 one-minute steps) per
-episode, driven by the step-wise EPANET engine with the demand of a day of an operation
-data set and, at 00:00, that day's recorded tank level. Observations, rewards and the
-constraint counts come from the functions the offline transitions use
+``gymnasium.make("pumpsched/PumpScheduling-v0")`` (registered when this module is
+imported: :mod:`simulator.registration`) gives :class:`PumpSchedulingEnv`: one operating
+day (1,440 one-minute steps) per episode, driven by the step-wise EPANET engine with the
+demand of a day of an operation data set and, at 00:00, that day's recorded tank level.
+Observations, rewards and the constraint counts come from the functions the offline
+transitions use
 (:class:`~simulator.problem.ObservationTracker`, :func:`~simulator.rewards.step_reward`,
 :func:`~simulator.constraints.step_flags`), so an episode replaying the recorded actions
 on noise-free data reproduces the transitions of that day exactly.
@@ -34,6 +35,7 @@ from simulator.errors import InputError
 from simulator.hydraulics import EngineConfig, HydraulicEngine
 from simulator.network import NetworkConfig, build_network
 from simulator.problem import ObservationTracker, ProblemConfig
+from simulator.registration import ENV_ID, register_environments
 from simulator.rewards import REWARD_KINDS, RewardConfig, check_kind, step_reward
 
 __all__ = [
@@ -46,8 +48,6 @@ __all__ = [
     "missing_days_message",
     "split_day_counts",
 ]
-
-ENV_ID = "pumpsched/PumpScheduling-v0"
 
 
 @dataclass(frozen=True)
@@ -534,9 +534,4 @@ class PumpSchedulingVectorEnv(VectorEnv[NDArray[np.float32], NDArray[np.int64], 
             e.engine.close()
 
 
-if ENV_ID not in gym.registry:
-    gym.register(
-        id=ENV_ID,
-        entry_point="simulator.env:PumpSchedulingEnv",
-        vector_entry_point="simulator.env:PumpSchedulingVectorEnv",
-    )
+register_environments()

@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
+from simulator.choices import GENERATE_INITIAL_LEVEL_M, GENERATE_START
 from simulator.dataset import Dataset, check_output_directory, split_by_year, write_dataset
 from simulator.demand import DemandConfig, default_demand_m3h, generate_demand
 from simulator.errors import InputError
@@ -82,8 +83,8 @@ class GenerateConfig:
 
     years: int = 3
     seed: int = 0
-    start: str = "2019-01-01"
-    initial_level_m: float = 6.0
+    start: str = GENERATE_START
+    initial_level_m: float = GENERATE_INITIAL_LEVEL_M
     days: int | None = None
     demand: DemandConfig = field(default_factory=DemandConfig)
     operator: OperatorConfig = field(default_factory=OperatorConfig)

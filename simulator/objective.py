@@ -44,6 +44,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 
+from simulator.choices import OBJECTIVE_KINDS
 from simulator.constraints import OperatingLimits, pumps_on_from_actions, step_flags
 from simulator.errors import InputError, known_fields
 from simulator.network import TankConfig
@@ -59,8 +60,6 @@ __all__ = [
 ]
 
 ObjectiveKind = Literal["energy", "cost"]
-#: The objective rewards: ``energy`` (kWh) and ``cost`` (€ under a tariff).
-OBJECTIVE_KINDS: tuple[str, ...] = ("energy", "cost")
 
 
 def is_objective(kind: str) -> bool:

@@ -46,6 +46,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 
+from simulator.choices import REWARD_KINDS
 from simulator.constraints import OperatingLimits
 from simulator.errors import InputError, known_fields
 from simulator.network import TankConfig
@@ -67,8 +68,6 @@ __all__ = [
 ]
 
 RewardKind = Literal["pi1", "pi2"]
-#: The rewards: ``pi1`` (efficiency, Π1) and ``pi2`` (electricity, Π2).
-REWARD_KINDS: tuple[str, ...] = ("pi1", "pi2")
 
 
 def _reference_max_level_m() -> float:

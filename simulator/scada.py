@@ -94,6 +94,7 @@ import pandas as pd
 from numpy.typing import NDArray
 from wntr.network import WaterNetworkModel
 
+from simulator.choices import IMPORT_MAX_FILL_MINUTES, IMPORT_MAX_GAP_MINUTES
 from simulator.dataset import SPLITS, Dataset, split_by_year, write_dataset
 from simulator.errors import InputError
 from simulator.files import file_sha256
@@ -163,8 +164,8 @@ class ImportConfig:
     """
 
     step_seconds: int = 60
-    max_gap_minutes: float = 15.0
-    max_fill_minutes: float = 360.0
+    max_gap_minutes: float = IMPORT_MAX_GAP_MINUTES
+    max_fill_minutes: float = IMPORT_MAX_FILL_MINUTES
     utc_offset_hours: float = 1.0
     max_listed: int = 20
     table_step_m: float = 0.25
@@ -352,7 +353,7 @@ def _read_table(path: Path) -> _Table:
     sep = ","
     try:
         if parquet:
-            import pyarrow.parquet as pq  # type: ignore[import-untyped]
+            import pyarrow.parquet as pq
 
             _check_width(path, len(pq.read_schema(path).names))
             frame = pd.read_parquet(path)

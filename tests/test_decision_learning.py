@@ -409,7 +409,7 @@ def test_the_objective_table_aggregates_seeds_and_the_shield():
 def test_the_decision_environment_gives_the_transitions_of_the_same_actions(objective_set):
     import gymnasium as gym
 
-    import simulator  # noqa: F401 - registers the environments
+    import simulator.decision_env  # noqa: F401 - registers the environments
 
     dataset = read_dataset(objective_set)
     objective, config = objective_config(), DecisionConfig()
