@@ -583,7 +583,8 @@ class Worker:
             dataset_jobs.discard(self.settings, job)
             raise
         where = self.settings.stored_path(self.settings.datasets_dir / job.id)
-        monitor.add(f"registered data set {job.id} ({where}): {days}")
+        counts = ", ".join(f"{n} {split}" for split, n in days.items())
+        monitor.add(f"registered data set {job.id} ({where}): complete days {counts}")
         return job.id
 
     def _forecaster(self, dataset_id: str, base: int, monitor: _Monitor) -> dict[str, Any]:

@@ -28,7 +28,12 @@ const state = {
   demandTouched: false,
   runRows: new Map(),
   reportRows: new Map(),
+  role: null,
+  policies: [],
+  datasets: [],
+  choices: null,
 };
+const ROLES = ["read", "operate", "admin"];
 
 // ------------------------------------------------------------------ small helpers
 /** An HTML element with attributes (on… handlers, class, text) and children. */
@@ -107,12 +112,13 @@ function detailText(detail) {
 async function api(path, { method = "GET", body, text = false } = {}) {
   if (!state.key) throw new ApiError(0, "no API key: enter one at the top of the page");
   const headers = { Authorization: `Bearer ${state.key}`, Accept: text ? "text/html" : "application/json" };
-  if (body !== undefined) headers["Content-Type"] = "application/json";
+  const form = body instanceof FormData; // multipart: the browser writes its Content-Type
+  if (body !== undefined && !form) headers["Content-Type"] = "application/json";
   let response;
   try {
     response = await fetch(path, {
       method, headers, cache: "no-store",
-      body: body === undefined ? undefined : JSON.stringify(body),
+      body: body === undefined ? undefined : form ? body : JSON.stringify(body),
     });
   } catch (err) {
     throw new ApiError(0, `the service does not answer (${err.message})`);
@@ -174,6 +180,7 @@ async function useKey(key) {
   state.keyOk = false;
   stopPolling();
   storeKey(key);
+  applyRole(null);
   if (!key) {
     setKeyStatus("missing", "No API key: enter one to see the plant.");
     return;
@@ -187,26 +194,61 @@ async function useKey(key) {
     return;
   }
   if (gen !== state.keyGen) return; // another key was given meanwhile
+  let me = null;
+  try {
+    me = await api("/v1/me");
+  } catch {
+    // an older service without /v1/me: the page offers no job controls
+  }
+  if (gen !== state.keyGen) return;
   state.keyOk = true;
   setKeyStatus("ok", "Key accepted");
+  applyRole(me ? me.role : null);
   fillPolicies(policies.items);
   startPolling();
   await defaultDemand();
   updatePlant(true);
 }
 
+// ------------------------------------------------------------------ the key's role
+/** Whether a key of role `role` may do what needs role `needed` (read < operate < admin). */
+function roleAllows(role, needed) {
+  return ROLES.indexOf(role) >= 0 && ROLES.indexOf(role) >= ROLES.indexOf(needed);
+}
+
+/** Show the controls the key's role may use (data-needs-role), hide the others. */
+function applyRole(role) {
+  state.role = role;
+  for (const el of document.querySelectorAll("[data-needs-role]")) {
+    el.hidden = !roleAllows(role, el.dataset.needsRole);
+  }
+  $("role-hint").hidden = roleAllows(role, "admin");
+  if (roleAllows(role, "admin")) loadChoices();
+}
+
 // ------------------------------------------------------------------ policies
+/** A policy's safety verdict from its own evaluation (PolicyOut.safe). */
+function safety(p) {
+  if (p.safe === false) return { kind: "unsafe", text: "UNSAFE: only behind the shield" };
+  if (p.safe === true) return { kind: "safe", text: "safe" };
+  return { kind: "unknown", text: "not evaluated" };
+}
+
 function fillPolicies(items) {
+  state.policies = items;
+  fillReportPolicies();
   for (const id of ["plant-policy", "wi-policy"]) {
     const select = $(id);
     const chosen = select.value;
     select.replaceChildren(h("option", { value: "", text: "shipped default (shielded)" }));
     for (const p of items) {
-      const label = `${p.name.replace(/^shield:/, "")} (${p.algo}, ${p.reward})`;
-      select.append(
-        h("option", { value: `shield:${p.id}`, text: `${label} behind the shield` }),
-        h("option", { value: p.id, text: `${label} without the shield` }),
-      );
+      const flag = safety(p);
+      const label = `${p.name.replace(/^shield:/, "")} (${p.algo}, ${p.reward}; ${flag.text})`;
+      select.append(h("option", { value: `shield:${p.id}`, "data-safe": String(p.safe), text: `${label} behind the shield` }));
+      // an unsafe policy is served only behind the shield: no unshielded choice
+      if (p.safe !== false) {
+        select.append(h("option", { value: p.id, "data-safe": String(p.safe), text: `${label} without the shield` }));
+      }
     }
     select.append(
       h("option", { value: "operator", text: "operator emulation" }),
@@ -621,6 +663,7 @@ function startPolling() {
     if (!state.keyOk) return;
     await refreshRuns();
     if (state.pollTick % 3 === 0) await refreshReports();
+    if (state.pollTick % 2 === 0) await refreshDatasets();
     if (state.pollTick % 10 === 0) await refreshHealth();
     state.pollTick += 1;
     if (state.keyOk) state.pollTimer = setTimeout(loop, POLL_MS);
@@ -806,6 +849,214 @@ async function openReport(event, url) {
   }
 }
 
+// ------------------------------------------------------------------ data sets
+const FORECASTER_WORDS = {
+  ready: "ready", queued: "queued", running: "training", failed: "failed", cancelled: "cancelled",
+  missing: "not trained", unavailable: "none (set too short)",
+};
+
+async function refreshDatasets() {
+  try {
+    const [sets, jobs] = await Promise.all([api("/v1/datasets?limit=50"), api("/v1/dataset-jobs?limit=20")]);
+    state.datasets = sets.items;
+    renderDatasets(sets.items);
+    renderDatasetJobs(jobs.items);
+    fillDatasetSelects();
+    $("datasets-status").textContent = `${sets.total} data set(s), ${jobs.total} data-set job(s); updated ${new Date().toLocaleTimeString("en-GB")}.`;
+  } catch (err) {
+    if (err.status !== 401) $("datasets-status").textContent = `Cannot list the data sets: ${err.message}`;
+  }
+}
+
+function forecasterCell(f) {
+  const badge = h("span", { class: `state ${f.state}`, title: f.detail, text: FORECASTER_WORDS[f.state] || f.state });
+  if (f.state === "running" || f.state === "queued") {
+    return [badge, " ", h("span", { text: `${num(100 * f.progress.fraction, 0)} %` })];
+  }
+  if (f.error) return [badge, " ", failureOf(f.error)];
+  return [badge];
+}
+
+function renderDatasets(items) {
+  const tbody = $("datasets-table").tBodies[0];
+  if (!items.length) {
+    tbody.replaceChildren(h("tr", {}, h("td", { colspan: 5, class: "placeholder", text: "No data sets: upload or generate one." })));
+    return;
+  }
+  tbody.replaceChildren(...items.map((d) => {
+    const days = d.days_per_split;
+    return h("tr", { "data-dataset-id": d.id, "data-forecaster": d.forecaster.state },
+      h("td", { class: "name", text: d.name, title: d.id }),
+      h("td", { text: d.source }),
+      h("td", { text: `${days.train || 0} · ${days.eval || 0} · ${days.test || 0}` }),
+      h("td", { class: "forecaster" }, forecasterCell(d.forecaster)),
+      h("td", { text: ago(d.created_at) }));
+  }));
+}
+
+function renderDatasetJobs(items) {
+  const tbody = $("dsjobs-table").tBodies[0];
+  if (!items.length) {
+    tbody.replaceChildren(h("tr", {}, h("td", { colspan: 5, class: "placeholder", text: "No data-set jobs." })));
+    return;
+  }
+  tbody.replaceChildren(...items.map((job) => {
+    const when = job.state === "running" ? ago(job.heartbeat_at) : ago(job.finished_at || job.created_at);
+    const phase = job.state === "running" ? ` (${job.phase === "generating" ? "generating" : "forecaster"})` : "";
+    return h("tr", { "data-dsjob-id": job.id, "data-state": job.state },
+      h("td", { class: "name", text: job.name, title: job.id }),
+      h("td", { text: job.kind + phase }),
+      h("td", {}, stateBadge(job)),
+      h("td", {}, progressOf(job, job.name)),
+      h("td", {}, job.error ? failureOf(job.error) : when));
+  }));
+}
+
+function fillDatasetSelects() {
+  for (const id of ["run-dataset", "rep-dataset"]) {
+    const select = $(id);
+    const chosen = select.value;
+    select.replaceChildren(...state.datasets.map((d) => {
+      const days = d.days_per_split;
+      return h("option", { value: d.id, text: `${d.name} (${days.train || 0} · ${days.eval || 0} · ${days.test || 0} days; forecaster ${FORECASTER_WORDS[d.forecaster.state] || d.forecaster.state})` });
+    }));
+    if (!state.datasets.length) select.append(h("option", { value: "", text: "no data set yet" }));
+    select.value = [...select.options].some((o) => o.value === chosen) ? chosen : select.options[0].value;
+  }
+}
+
+/** The report's policy choices: built-ins, mpc, and every policy (unsafe ones only shielded). */
+function fillReportPolicies() {
+  const box = $("rep-policies");
+  const checked = new Set([...box.querySelectorAll("input:checked")].map((i) => i.value));
+  const first = !box.querySelector("input");
+  const choices = [
+    { value: "recorded", text: "recorded" }, { value: "operator", text: "operator emulation" },
+    { value: "mpc", text: "mpc (forecaster)" }, { value: "shield:mpc", text: "mpc behind the shield" },
+    { value: "mpc:perfect", text: "mpc, perfect forecast" },
+  ];
+  for (const p of state.policies) {
+    const flag = safety(p);
+    if (p.safe !== false) choices.push({ value: p.id, text: `${p.name} (${flag.text})`, kind: flag.kind });
+    choices.push({ value: `shield:${p.id}`, text: `${p.name} behind the shield${p.safe === false ? " (unsafe alone)" : ""}`, kind: flag.kind });
+  }
+  const legend = box.querySelector("legend");
+  box.replaceChildren(legend, ...choices.map((c, i) => {
+    const id = `rep-policy-${i}`;
+    const on = first ? c.value === "recorded" || c.value === "operator" : checked.has(c.value);
+    return h("label", { for: id, class: c.kind === "unsafe" ? "unsafe" : null },
+      h("input", { id, type: "checkbox", value: c.value, checked: on }), c.text);
+  }));
+}
+
+/** The learners and rewards a training run may use, from the service's OpenAPI document. */
+async function loadChoices() {
+  if (state.choices) return;
+  try {
+    const response = await fetch("/openapi.json", { cache: "no-store" });
+    const props = (await response.json()).components.schemas.TrainingRunCreate.properties;
+    state.choices = { algo: props.algo.enum, reward: props.reward.enum };
+  } catch {
+    return; // keep the form's defaults
+  }
+  for (const [id, key, preferred] of [["run-algo", "algo", "rem"], ["run-reward", "reward", "pi1"]]) {
+    const select = $(id);
+    select.replaceChildren(...state.choices[key].map((v) => h("option", { value: v, text: v })));
+    select.value = state.choices[key].includes(preferred) ? preferred : state.choices[key][0];
+  }
+}
+
+function formMessage(id, text) {
+  const el = $(id);
+  el.textContent = text;
+  if (text) el.focus();
+}
+
+async function submitJob(button, errorId, messageId, work) {
+  button.disabled = true;
+  showError($(errorId), "");
+  try {
+    formMessage(messageId, await work());
+  } catch (err) {
+    formMessage(messageId, "");
+    showError($(errorId), err.message);
+  } finally {
+    button.disabled = false;
+  }
+  await refreshDatasets();
+}
+
+async function uploadDataset(event) {
+  event.preventDefault();
+  const file = $("up-file").files[0];
+  await submitJob($("up-submit"), "datasets-error", "datasets-message", async () => {
+    if (!file) throw new ApiError(0, "File: choose a CSV or Parquet SCADA log to upload.");
+    const form = new FormData();
+    form.append("file", file, file.name);
+    if (field("up-name")) form.append("name", field("up-name"));
+    form.append("repair", $("up-repair").checked ? "true" : "false");
+    const d = await api("/v1/datasets", { method: "POST", body: form });
+    $("upload-form").reset();
+    return `Uploaded ${d.name}: ${num(d.rows)} rows, ${d.days_per_split.train || 0} training days; forecaster ${FORECASTER_WORDS[d.forecaster.state] || d.forecaster.state}.`;
+  });
+}
+
+function wholeNumber(id, label, low, high) {
+  const text = field(id);
+  const value = Number(text);
+  if (!text || !Number.isInteger(value) || value < low || value > high) {
+    throw new ApiError(0, `${label}: give a whole number from ${num(low)} to ${num(high)}.`);
+  }
+  return value;
+}
+
+async function generateDataset(event) {
+  event.preventDefault();
+  await submitJob($("gen-submit"), "datasets-error", "datasets-message", async () => {
+    const body = {
+      years: wholeNumber("gen-years", "Years", 1, 5),
+      seed: wholeNumber("gen-seed", "Seed", 0, 2 ** 31 - 1),
+      start: field("gen-start"),
+    };
+    if (field("gen-name")) body.name = field("gen-name");
+    const job = await api("/v1/datasets/generate", { method: "POST", body });
+    return `Generating ${job.name}: job ${job.id.slice(0, 8)} ${job.state} (${job.progress.steps} steps: the days, then the forecaster).`;
+  });
+}
+
+async function startRun(event) {
+  event.preventDefault();
+  await submitJob($("run-submit"), "start-error", "start-message", async () => {
+    const dataset = $("run-dataset").value;
+    if (!dataset) throw new ApiError(0, "Data set: upload or generate one first.");
+    const body = {
+      dataset_id: dataset, algo: $("run-algo").value, reward: $("run-reward").value,
+      steps: wholeNumber("run-steps", "Updates", 1, 10_000_000),
+      seed: wholeNumber("run-seed", "Seed", 0, 2 ** 31 - 1),
+      eval_days: wholeNumber("run-eval-days", "Eval days", 0, 3660),
+    };
+    const run = await api("/v1/training-runs", { method: "POST", body });
+    await refreshRuns();
+    return `Training run ${run.name} ${run.state}.`;
+  });
+}
+
+async function startReport(event) {
+  event.preventDefault();
+  await submitJob($("rep-submit"), "start-error", "start-message", async () => {
+    const dataset = $("rep-dataset").value;
+    if (!dataset) throw new ApiError(0, "Data set: upload or generate one first.");
+    const policies = [...$("rep-policies").querySelectorAll("input:checked")].map((i) => i.value);
+    if (!policies.length) throw new ApiError(0, "Policies: tick at least one.");
+    const body = { dataset_id: dataset, policies, period: $("rep-period").value,
+      days: wholeNumber("rep-days", "Days", 1, 3660) };
+    if ($("rep-tariff").value) body.tariff = $("rep-tariff").value;
+    const report = await api("/v1/reports", { method: "POST", body });
+    await refreshReports();
+    return `Report ${report.id.slice(0, 8)} ${report.state}: ${policies.length} policies on ${body.days} ${body.period} day(s).`;
+  });
+}
+
 async function refreshHealth() {
   const el = $("health");
   try {
@@ -851,6 +1102,10 @@ function init() {
     $("wi-scale").value = "100";
     updatePlant(true);
   });
+  $("upload-form").addEventListener("submit", uploadDataset);
+  $("generate-form").addEventListener("submit", generateDataset);
+  $("run-form").addEventListener("submit", startRun);
+  $("report-form").addEventListener("submit", startReport);
   window.addEventListener("hashchange", () => {
     const key = keyFromFragment();
     if (key) useKey(key);
