@@ -320,3 +320,34 @@ def test_a_set_registered_without_a_forecaster_gets_one_on_request(
     )
     assert report.status_code == 202, report.text
     assert api.get("/v1/dataset-jobs", params={"state": "succeeded"}).json()["total"] == 1
+
+
+def test_a_requeued_generation_whose_set_was_registered_only_trains_the_forecaster(
+    api: Api, train_set: Dataset, tmp_path: Path
+) -> None:
+    from datetime import timedelta
+
+    from app.db import make_engine, make_sessionmaker, utcnow
+    from app.models import DataSetJob
+
+    ident = add_dataset(api.settings, copy_dataset(train_set, tmp_path / "set"))
+    engine = make_engine(api.settings.database_url)
+    with make_sessionmaker(engine).begin() as session:  # its worker died after registering
+        session.add(DataSetJob(
+            id="d" * 32, kind="generate", name="died", dataset_id=ident, state="running",
+            worker_id="dead-worker", attempts=1, step=28, steps=28 + FITS, log="",
+            request={"days": 28, "seed": 0, "start": "2019-04-01", "initial_level_m": 6.0,
+                     "n_days": 28, "forecaster": True},
+            heartbeat_at=utcnow() - timedelta(seconds=60),
+        ))  # fmt: skip
+    engine.dispose()
+    assert api.get(f"/v1/datasets/{ident}").json()["forecaster"]["state"] == "running"
+    assert Worker(api.settings, worker_id="w-next").run(exit_when_idle=True) == 1
+    job = api.get(f"/v1/dataset-jobs/{'d' * 32}").json()
+    assert job["state"] == "succeeded" and job["attempts"] == 2, job["log"]
+    log = "\n".join(job["log"])
+    assert "requeued: worker dead-worker silent" in log
+    assert f"data set {ident} was registered already: the forecaster" in log
+    assert "generating" not in log
+    assert api.get("/v1/datasets").json()["total"] == 1
+    assert api.get(f"/v1/datasets/{ident}").json()["forecaster"]["state"] == "ready"
