@@ -10,14 +10,21 @@ error                      status body
 ========================== ====== ======================================================
 
 :class:`FieldError` is an :class:`~simulator.errors.InputError`, so the command line
-reports it like every other bad input.
+reports it like every other bad input: one line on stderr and exit status
+:data:`EXIT_INPUT`; a failed simulation (:class:`~simulator.errors.HydraulicError`) ends a
+command with :data:`EXIT_SIMULATION`.
 """
 
 from __future__ import annotations
 
 from simulator.errors import InputError
 
-__all__ = ["ConflictError", "FieldError", "NotFoundError"]
+__all__ = ["EXIT_INPUT", "EXIT_SIMULATION", "ConflictError", "FieldError", "NotFoundError"]
+
+#: Exit status of a command stopped by bad input (``InputError``), as argparse's own.
+EXIT_INPUT = 2
+#: Exit status of a command whose simulation failed (``HydraulicError``).
+EXIT_SIMULATION = 1
 
 
 class FieldError(InputError):

@@ -1,13 +1,18 @@
 """The service's commands: ``serve``, ``worker``, ``db upgrade``, ``apikey create|list|revoke``.
 
-:func:`add_service_commands` adds them to the ``pumpsched`` parser of :mod:`app.cli`.
-Each reads :class:`app.settings.Settings` (``PUMPSCHED_*``), migrates the database first
-and raises :class:`~simulator.errors.InputError` for bad input (settings, database URL),
-which the command line prints as one line with exit status 2.
+:func:`add_service_commands` adds them to a parser: the ``pumpsched`` parser of
+:mod:`app.cli` (:mod:`app.cli.service`), and this module's own (``python -m
+app.service_cli serve``); this module never imports :mod:`app.cli`. Each reads
+:class:`app.settings.Settings` (``PUMPSCHED_*``), migrates the database first and raises
+:class:`~simulator.errors.InputError` for bad input (settings, database URL), which the
+command line prints as one line with exit status 2.
 
 ``serve`` prints a new admin key (once, to stdout) when asked with ``--print-admin-key``
 or when the database holds no active key yet — on the first start, say. It runs
 ``PUMPSCHED_WORKERS`` worker processes beside the API and replaces one that dies.
+
+Importing this module loads neither SQLAlchemy nor pydantic nor the service (the command
+line builds its parser from it): the handlers import them.
 """
 
 from __future__ import annotations
@@ -25,20 +30,17 @@ from multiprocessing.process import BaseProcess
 from types import FrameType
 from typing import TYPE_CHECKING
 
-from pydantic import ValidationError
-from sqlalchemy import Engine, make_url
-from sqlalchemy.exc import ArgumentError, SQLAlchemyError
-from sqlalchemy.orm import Session
-
-from app.db import current_revision, make_engine, make_sessionmaker, upgrade
+from app.errors import EXIT_INPUT
 from app.security import ROLES
-from app.settings import Settings
 from simulator.errors import InputError
 
 if TYPE_CHECKING:  # the CLI starts without the service's heavy imports
     import uvicorn
+    from sqlalchemy import Engine
+    from sqlalchemy.orm import Session
 
     from app.models import ApiKey
+    from app.settings import Settings
 
 __all__ = [
     "EmbeddedWorkers",
@@ -59,6 +61,10 @@ SHUTDOWN_GRACE_SECONDS = 5.0
 
 def settings_from_env(**overrides: object) -> Settings:
     """The settings from ``PUMPSCHED_*``, with the options given on the command line."""
+    from pydantic import ValidationError
+
+    from app.settings import Settings
+
     try:
         return Settings(**{k: v for k, v in overrides.items() if v is not None})  # type: ignore[arg-type]
     except ValidationError as exc:
@@ -70,6 +76,9 @@ def settings_from_env(**overrides: object) -> Settings:
 
 
 def _safe_url(url: str) -> str:
+    from sqlalchemy import make_url
+    from sqlalchemy.exc import ArgumentError
+
     try:
         return make_url(url).render_as_string(hide_password=True)
     except ArgumentError:
@@ -79,7 +88,10 @@ def _safe_url(url: str) -> str:
 def prepare_database(settings: Settings) -> Engine:
     """An engine on the settings' database, migrated to the head revision, with the keys of
     ``PUMPSCHED_API_KEYS`` added (hashed) if missing."""
+    from sqlalchemy.exc import ArgumentError, SQLAlchemyError
+
     from app import crud
+    from app.db import make_engine, make_sessionmaker, upgrade
 
     try:
         engine = make_engine(settings.database_url)
@@ -103,6 +115,8 @@ def prepare_database(settings: Settings) -> Engine:
 
 # --------------------------------------------------------------------------- handlers
 def _db_upgrade(args: argparse.Namespace) -> None:
+    from app.db import current_revision
+
     settings = settings_from_env()
     engine = prepare_database(settings)
     print(f"database {_safe_url(settings.database_url)} at revision {current_revision(engine)}")
@@ -110,7 +124,10 @@ def _db_upgrade(args: argparse.Namespace) -> None:
 
 
 def _apikey_create(args: argparse.Namespace) -> None:
+    from pydantic import ValidationError
+
     from app import crud
+    from app.db import make_sessionmaker
     from app.schemas import ApiKeyCreate
 
     if args.name:  # the API's own rules for a label (length, no control characters)
@@ -147,6 +164,7 @@ def _utc(moment: datetime | None) -> str:
 
 def _apikey_list(args: argparse.Namespace) -> None:
     from app import crud
+    from app.db import make_sessionmaker
     from app.schemas import MAX_PAGE
 
     engine = prepare_database(settings_from_env())
@@ -175,6 +193,7 @@ def _apikey_list(args: argparse.Namespace) -> None:
 
 def _apikey_revoke(args: argparse.Namespace) -> None:
     from app import crud
+    from app.db import make_sessionmaker
     from app.errors import ConflictError, NotFoundError
 
     engine = prepare_database(settings_from_env())
@@ -314,6 +333,7 @@ class _DeadlineServer:
 def _serve(args: argparse.Namespace) -> None:
     import uvicorn
 
+    from app.db import make_sessionmaker
     from app.main import create_app
 
     settings = settings_from_env(host=args.host, port=args.port, workers=args.workers)
@@ -469,8 +489,6 @@ def add_service_commands(commands: argparse._SubParsersAction[argparse.ArgumentP
 
 def _main(argv: Sequence[str] | None = None) -> int:
     """``python -m app.service_cli COMMAND …``: these commands alone, as ``pumpsched`` runs them."""
-    from app.cli import EXIT_INPUT
-
     parser = argparse.ArgumentParser(prog="pumpsched")
     add_service_commands(parser.add_subparsers(dest="command", required=True, metavar="COMMAND"))
     args = parser.parse_args(argv)

@@ -106,7 +106,7 @@ def test_the_best_policy_breaks_the_fewest_limits_then_uses_the_least_energy():
 def test_unsafe_policies_are_flagged_and_the_best_is_given_per_shielding(
     generated, tmp_path, capsys
 ):
-    from app.cli import _warn_unsafe
+    from app.cli.evaluate import warn_unsafe
 
     def never_pumps(obs):
         return np.zeros(len(obs), dtype=np.int64)
@@ -128,7 +128,7 @@ def test_unsafe_policies_are_flagged_and_the_best_is_given_per_shielding(
     page = (tmp_path / "report" / "report.html").read_text()
     assert "UNSAFE: broken" in page
     assert "Best learned policy unshielded: rem-energy-s0" in page
-    _warn_unsafe([policies[r.name] for r in results])
+    warn_unsafe([policies[r.name] for r in results])
     err = capsys.readouterr().err
     assert "warning: rem-energy-s0 used -100.00 % raw energy against the record" in err
     assert "warning: rem-energy-s0 is unsafe: it broke the tank's limits on 2 days" in err
