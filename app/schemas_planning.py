@@ -250,7 +250,7 @@ class _PlantIn(BaseModel):
         "since 00:00 at the current level and demand",
     )
     demand_forecast_m3h: list[DemandM3h] | None = Field(
-        default=None, max_length=MAX_FORECAST_VALUES, description=_FORECAST
+        default=None, min_length=1, max_length=MAX_FORECAST_VALUES, description=_FORECAST
     )
     demand_step_minutes: int = Field(
         default=60, ge=1, le=60, description="spacing of demand_forecast_m3h (min)"

@@ -232,6 +232,7 @@ BAD_NOW = [
     ({"policy": "nope"}, ("body", "policy"), "policy 'nope': no such policy"),
     ({"policy": "recorded"}, ("body", "policy"), "no such policy"),
     ({"demand_forecast_m3h": [900, -5]}, ("body", "demand_forecast_m3h", 1), "greater than"),
+    ({"demand_forecast_m3h": []}, ("body", "demand_forecast_m3h"), "at least 1 item"),
     ({"nearest": 26}, ("body", "nearest"), "less than or equal to 25"),
     ({"extra": 1}, ("body", "extra"), "Extra inputs are not permitted"),
 ]  # fmt: skip
@@ -253,6 +254,15 @@ def test_times_with_an_offset_are_converted_to_plant_time(api):
     assert utc.status_code == 201, utc.text
     assert utc.json()["start"] == "2024-06-01T00:00:00"
     assert utc.json()["request"]["start"] == "2024-06-01T00:00:00"
+
+
+def test_the_document_refuses_an_empty_forecast_as_the_routes_do(api):
+    # the served Schemathesis test (tests/test_api_fuzz_served.py, positive data) found
+    # [] valid by the document and refused by both routes
+    schemas = api.client.get("/openapi.json").json()["components"]["schemas"]
+    for name in ("RecommendationCreate", "ScheduleCreate"):
+        field = schemas[name]["properties"]["demand_forecast_m3h"]
+        assert [option.get("minItems") for option in field["anyOf"]] == [1, None], field
 
 
 @pytest.mark.parametrize(("change", "loc", "message"), BAD_NOW)
@@ -286,6 +296,7 @@ BAD_PLANS = [
     ({"tariff_eur_kwh": [0.1] * 23}, ("body", "tariff_eur_kwh"), "at least 24"),
     ({"demand_forecast_m3h": [900] * 12}, ("body", "demand_forecast_m3h"),
      "12 values of 60 min cover 12 h of the 24 h horizon"),
+    ({"demand_forecast_m3h": []}, ("body", "demand_forecast_m3h"), "at least 1 item"),
     ({"policy": "shield:nope"}, ("body", "policy"), "no such policy"),
     ({"terminal_level_m": 10.5}, ("body", "terminal_level_m"), "less than or equal to 10"),
     ({"start": "2300-01-01T00:00"}, ("body", "start"), "from 1970 to 2199"),
