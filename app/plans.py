@@ -299,9 +299,13 @@ class PolicyCache:
         return loaded
 
 
-def _default_id(session: Session, settings: Settings, cache: PolicyCache) -> str:
-    if cache.default_id is not None and session.get(Policy, cache.default_id) is not None:
-        return cache.default_id
+def _default_row(session: Session, settings: Settings, cache: PolicyCache) -> Policy:
+    """The default policy's row (one primary-key read once it is known; the caller keeps
+    the row, so that the session's weak identity map does not load it a second time)."""
+    if cache.default_id is not None:
+        known = session.get(Policy, cache.default_id)
+        if known is not None:
+            return known
     try:
         row = ensure_default_policy(session, settings)
     except InputError as exc:
@@ -319,7 +323,7 @@ def _default_id(session: Session, settings: Settings, cache: PolicyCache) -> str
         spec.startswith(SHIELD_PREFIX) if isinstance(spec, str) else (DEFAULT_SHIELDED)
     )
     cache.default_id = row.id
-    return row.id
+    return row
 
 
 def resolve_policy(
@@ -352,19 +356,20 @@ def resolve_policy(
             shielded = False  # the optimum is a plan: it keeps the limits by construction
         spec = (SHIELD_PREFIX if shielded else "") + text
         return ResolvedPolicy(text, spec, shielded, None, None, False)
-    ident = _default_id(session, settings, cache) if text is None else text
-    if default:
+    if text is None:
+        row = _default_row(session, settings, cache)
         shielded = cache.default_shielded
+    else:
+        try:
+            row = crud.get_policy(session, text)
+        except NotFoundError:
+            raise FieldError(
+                "policy",
+                f"policy {ref!r}: no such policy (GET /v1/policies lists them), and not one of "
+                f"{', '.join(BUILT_IN_POLICIES)}, mpc, shield:<id>",
+            ) from None
     if shield is not None:
         shielded = shield
-    try:
-        row = crud.get_policy(session, ident)
-    except NotFoundError:
-        raise FieldError(
-            "policy",
-            f"policy {ref!r}: no such policy (GET /v1/policies lists them), and not one of "
-            f"{', '.join(BUILT_IN_POLICIES)}, mpc, shield:<id>",
-        ) from None
     unsafe = evaluation_is_safe(row.evaluation) is False
     if unsafe and shield is False:
         raise _unsafe_refusal(row.id)
