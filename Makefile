@@ -40,12 +40,14 @@ docs: $(STAMP)
 	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --site-dir $(DOCS_SITE)
 
 # The browser tests (tests/test_dashboard.py) drive Debian's chromium: installed here if missing.
+# pytest runs on TEST_WORKERS processes (pytest-xdist), a test file per worker at a time.
+TEST_WORKERS ?= 2
 test: lint typecheck docs
 	@test -x /usr/bin/chromium || if [ "$$(id -u)" = 0 ]; then \
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; \
 	else echo "make test: /usr/bin/chromium is missing, so the browser tests are skipped;" \
 		"install it with: sudo apt-get install -y chromium"; fi
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
 
 # d3rlpy for the BCQ comparison, in an environment of its own (it pins gymnasium 1.0.0).
 D3RLPY_VENV ?= .venv-d3rlpy
