@@ -14,15 +14,24 @@ answers before it did):
 * ``schedules``: ``POST /v1/schedules`` over 24 h, one request at a time, at most
   ``--schedule-requests`` (10) or ``--schedule-seconds`` (60 s) per policy: the default
   policy shielded (as it is served), unshielded, the operator emulation and the optimum —
-  goal p50 ≤ 300 ms.
+  goal p50 ≤ 300 ms;
+* ``concurrent``: ``--clients`` (16) closed-loop clients of ``POST /v1/recommendations``
+  (each its own keep-alive connection; the next request as soon as the answer is in; varied
+  plant states) for ``--concurrent-seconds`` (30 s), twice: ``idle`` (the embedded worker
+  has nothing to do) and ``training`` (while the embedded worker runs a REM training run,
+  submitted through the API on a 7-day set generated through ``POST /v1/datasets/generate``)
+  — requests/s, p50, p99; goal ≥ 150 req/s and p99 ≤ 100 ms while a training job runs.
 
+The server runs one embedded worker (``PUMPSCHED_WORKERS=1``, idle until the training case)
+and no rate limit for the benchmark's keys (``PUMPSCHED_RATE_LIMITS=operate:0,admin:0``).
 Latency is measured from the scheduled send time to the end of the answer (so a server
 that falls behind shows it), and also from the actual send (``service_ms``). The default
 policy is ``--policy DIR`` (a directory with ``policy.pt`` or ``simil.npz``), else the
 shipped ``data/policies/default/`` if the repository has one, else an untrained REM made
 here (inference costs the same). One JSON object is printed.
 
-Run: ``.venv/bin/python benchmarks/bench_api.py [--rate 50] [--seconds 20]``.
+Run: ``.venv/bin/python benchmarks/bench_api.py [--rate 50] [--seconds 20] [--clients 16]
+[--concurrent-seconds 30] [--only-concurrent]``.
 """
 
 from __future__ import annotations
@@ -211,6 +220,164 @@ def recommendation_bodies(n: int, seed: int = 0) -> list[dict[str, Any]]:
     return bodies
 
 
+def closed_loop(
+    servers: list[Client], path: str, bodies: list[Any], clients: int, seconds: float
+) -> dict[str, Any]:
+    """``clients`` threads, each sending ``bodies`` in turn (from its own offset) over its own
+    keep-alive connection, the next as soon as the last is answered, for ``seconds``; client
+    i talks to ``servers[i % len(servers)]``."""
+    results: list[list[tuple[int, float]]] = [[] for _ in range(clients)]
+    start = threading.Barrier(clients + 1)
+    deadline = [0.0]
+
+    def loop(index: int) -> None:
+        mine = results[index]
+        server = servers[index % len(servers)]
+        i = index * (len(bodies) // clients)
+        start.wait()
+        while time.perf_counter() < deadline[0]:
+            status, seconds_taken, _ = server.request("POST", path, bodies[i % len(bodies)])
+            mine.append((status, seconds_taken))
+            i += 1
+
+    threads = [threading.Thread(target=loop, args=(i,), daemon=True) for i in range(clients)]
+    for thread in threads:
+        thread.start()
+    load_before = os.getloadavg()[0]
+    t0 = time.perf_counter()
+    deadline[0] = t0 + seconds
+    start.wait()
+    for thread in threads:
+        thread.join()
+    elapsed = time.perf_counter() - t0
+    flat = [item for mine in results for item in mine]
+    statuses: dict[str, int] = {}
+    for status, _ in flat:
+        statuses[str(status)] = statuses.get(str(status), 0) + 1
+    figures = percentiles([latency for _, latency in flat])
+    rate = len(flat) / elapsed
+    return {
+        "clients": clients,
+        "server_processes": len(servers),
+        "seconds": round(elapsed, 2),
+        "requests": len(flat),
+        "requests_per_s": round(rate, 1),
+        "statuses": statuses,
+        **figures,
+        "load_average_1m": [round(load_before, 2), round(os.getloadavg()[0], 2)],
+        "goal": "≥ 150 req/s and p99 ≤ 100 ms while a training job runs",
+        "goal_met": rate >= 150.0 and figures["p99_ms"] <= 100.0,
+    }
+
+
+def wait_job(client: Client, path: str, states: tuple[str, ...], timeout: float) -> dict[str, Any]:
+    """Poll ``GET path`` until its ``state`` is one of ``states``; the job."""
+    deadline = time.perf_counter() + timeout
+    while True:
+        status, _, payload = client.request("GET", path)
+        job: dict[str, Any] = json.loads(payload)
+        if status != 200:
+            raise SystemExit(f"GET {path} answered {status}: {payload[:300]!r}")
+        if job["state"] in states:
+            return job
+        if job["state"] in ("failed", "cancelled", "succeeded"):
+            raise SystemExit(f"{path} ended {job['state']}: {job.get('error')}")
+        if time.perf_counter() > deadline:
+            raise SystemExit(f"{path} still {job['state']} after {timeout} s")
+        time.sleep(0.5)
+
+
+def start_training(admin: Client, steps: int) -> tuple[str, dict[str, Any]]:
+    """A 7-day set generated through the API, then a REM training run on it (``steps``
+    updates, no evaluation), running: its path and what it took to get there."""
+    t0 = time.perf_counter()
+    status, _, payload = admin.request(
+        "POST", "/v1/datasets/generate", {"days": 7, "seed": 0, "name": "bench-7d"}
+    )
+    if status != 202:
+        raise SystemExit(f"POST /v1/datasets/generate answered {status}: {payload[:300]!r}")
+    job = wait_job(admin, f"/v1/dataset-jobs/{json.loads(payload)['id']}", ("succeeded",), 300)
+    generated = time.perf_counter() - t0
+    run = {
+        "dataset_id": job["dataset_id"], "algo": "rem", "reward": "pi1", "replay": "uniform",
+        "steps": steps, "seed": 0, "eval_days": 0, "checkpoint_every": steps,
+        "name": "bench-training",
+    }  # fmt: skip
+    status, _, payload = admin.request("POST", "/v1/training-runs", run)
+    if status != 202:
+        raise SystemExit(f"POST /v1/training-runs answered {status}: {payload[:300]!r}")
+    path = f"/v1/training-runs/{json.loads(payload)['id']}"
+    deadline = time.perf_counter() + 300
+    while True:  # running, and past its transitions: updating
+        job = wait_job(admin, path, ("running",), 300)
+        if job["progress"]["step"] > 0:
+            break
+        if time.perf_counter() > deadline:
+            raise SystemExit(f"{path} made no update within 300 s")
+        time.sleep(0.5)
+    return path, {
+        "dataset_generate_s": round(generated, 2),
+        "until_updating_s": round(time.perf_counter() - t0, 2),
+        "step_at_start": job["progress"]["step"],
+    }
+
+
+def concurrent_cases(
+    servers: list[Client], admin: Client, clients: int, seconds: float, steps: int
+) -> dict[str, Any]:
+    """The closed-loop case idle, then while a training run updates (cancelled after)."""
+    bodies = recommendation_bodies(4000, seed=2)
+    closed_loop(servers, "/v1/recommendations", bodies[:400], clients, 3.0)  # warm-up
+    result: dict[str, Any] = {
+        "idle": closed_loop(servers, "/v1/recommendations", bodies, clients, seconds)
+    }
+    path, training = start_training(admin, steps)
+    busy = closed_loop(servers, "/v1/recommendations", bodies, clients, seconds)
+    _, _, payload = admin.request("GET", path)
+    job = json.loads(payload)
+    training["state_at_end"] = job["state"]
+    training["step_at_end"] = job["progress"]["step"]
+    training["updates_per_s"] = round(
+        (training["step_at_end"] - training["step_at_start"]) / busy["seconds"], 1
+    )
+    busy["training_run"] = training
+    result["training"] = busy
+    admin.request("POST", f"{path}/cancel")
+    return result
+
+
+def open_loop_cases(client: Client, args: argparse.Namespace) -> dict[str, Any]:
+    """``/healthz`` and recommendations at a steady rate; 24 h schedules one at a time."""
+    figures: dict[str, Any] = {}
+    n_base = int(args.rate * args.baseline_seconds)
+    figures["healthz"] = paced(client, "GET", "/healthz", [None] * n_base, args.rate, args.threads)
+    n = int(args.rate * args.seconds)
+    recommendations = paced(
+        client, "POST", "/v1/recommendations", recommendation_bodies(n), args.rate,
+        args.threads,
+    )  # fmt: skip
+    recommendations["goal_p99_ms"] = 20.0
+    recommendations["goal_met"] = recommendations["p99_ms"] <= 20.0
+    figures["recommendations"] = recommendations
+    plan = {"start": "2024-06-01T00:00:00", "initial_level_m": 5.0, "horizon_hours": 24}
+    schedules = {}
+    for label, extra in (
+        ("default_shielded", {}),
+        ("default_unshielded", {"shield": False}),
+        ("operator", {"policy": "operator"}),
+        ("optimum", {"policy": "optimum"}),
+    ):
+        result = sequential(
+            client, "/v1/schedules", {**plan, **extra}, args.schedule_requests,
+            args.schedule_seconds,
+        )  # fmt: skip
+        result["goal_p50_ms"] = 300.0
+        result["goal_met"] = result["p50_ms"] <= 300.0
+        schedules[label] = result
+    figures["schedules_24h"] = schedules
+    return figures
+
+
 def wait_healthy(client: Client, process: subprocess.Popen[bytes], timeout: float) -> float:
     start = time.perf_counter()
     while time.perf_counter() - start < timeout:
@@ -235,26 +402,47 @@ def main() -> None:
     parser.add_argument("--schedule-requests", type=int, default=10, help="per policy (10)")
     parser.add_argument("--schedule-seconds", type=float, default=60.0, help="per policy (60)")
     parser.add_argument("--policy", type=Path, help="directory of the default policy")
+    parser.add_argument("--clients", type=int, default=16, help="closed-loop clients (16)")
+    parser.add_argument(
+        "--concurrent-seconds", type=float, default=30.0, help="per concurrent case (30 s)"
+    )
+    parser.add_argument(
+        "--training-steps", type=int, default=2_000_000, help="the busy case's run (cancelled)"
+    )
+    parser.add_argument(
+        "--only-concurrent", action="store_true", help="skip the open-loop and schedule cases"
+    )
+    parser.add_argument(
+        "--servers",
+        type=int,
+        default=1,
+        help="serve processes of the concurrent cases (1; the others without job workers, "
+        "on the same database and data dir, the clients spread over them)",
+    )
     args = parser.parse_args()
 
     tmp = Path(tempfile.mkdtemp(prefix="pumpsched-bench-api-"))
     source = make_default(tmp / "data" / "policies" / "default", args.policy)
     key = "bench-" + secrets.token_hex(16)
+    admin_key = "bench-admin-" + secrets.token_hex(16)
     port = free_port()
     env = {
         **os.environ,
         "PUMPSCHED_DATA_DIR": str(tmp / "data"),
         "PUMPSCHED_DATABASE_URL": f"sqlite:///{tmp / 'bench.db'}",
-        "PUMPSCHED_API_KEYS": f"operate:{key}",
-        "PUMPSCHED_WORKERS": "0",
+        "PUMPSCHED_API_KEYS": f"operate:{key},admin:{admin_key}",
+        "PUMPSCHED_RATE_LIMITS": "operate:0,admin:0",  # the benchmark measures the service
+        "PUMPSCHED_WORKERS": "1",  # idle until the concurrent case's training run
         "PUMPSCHED_PORT": str(port),
     }
-    log = (tmp / "serve.log").open("wb")
+    logs = [(tmp / "serve.log").open("wb")]
     process = subprocess.Popen(
         [sys.executable, "-m", "app.service_cli", "serve"],
-        cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT,
+        cwd=ROOT, env=env, stdout=logs[0], stderr=subprocess.STDOUT,
     )  # fmt: skip
+    processes = [process]
     client = Client(port, key)
+    admin = Client(port, admin_key)
     output: dict[str, Any] = {
         "machine": {
             "cpus": os.cpu_count(),
@@ -274,41 +462,38 @@ def main() -> None:
         for body in recommendation_bodies(50, seed=1):  # warm the server's threads
             client.request("POST", "/v1/recommendations", body)
             client.request("GET", "/healthz")
-        n_base = int(args.rate * args.baseline_seconds)
-        output["healthz"] = paced(client, "GET", "/healthz", [None] * n_base, args.rate,
-                                  args.threads)  # fmt: skip
-        n = int(args.rate * args.seconds)
-        recommendations = paced(
-            client, "POST", "/v1/recommendations", recommendation_bodies(n), args.rate,
-            args.threads,
-        )  # fmt: skip
-        recommendations["goal_p99_ms"] = 20.0
-        recommendations["goal_met"] = recommendations["p99_ms"] <= 20.0
-        output["recommendations"] = recommendations
-        plan = {"start": "2024-06-01T00:00:00", "initial_level_m": 5.0, "horizon_hours": 24}
-        schedules = {}
-        for label, extra in (
-            ("default_shielded", {}),
-            ("default_unshielded", {"shield": False}),
-            ("operator", {"policy": "operator"}),
-            ("optimum", {"policy": "optimum"}),
-        ):
-            result = sequential(
-                client, "/v1/schedules", {**plan, **extra}, args.schedule_requests,
-                args.schedule_seconds,
-            )  # fmt: skip
-            result["goal_p50_ms"] = 300.0
-            result["goal_met"] = result["p50_ms"] <= 300.0
-            schedules[label] = result
-        output["schedules_24h"] = schedules
+        if not args.only_concurrent:
+            output.update(open_loop_cases(client, args))
+        servers = [client]
+        for i in range(1, args.servers):  # more server processes, no job worker
+            other = free_port()
+            logs.append((tmp / f"serve-{i}.log").open("wb"))
+            extra = {**env, "PUMPSCHED_WORKERS": "0", "PUMPSCHED_PORT": str(other)}
+            processes.append(
+                subprocess.Popen(
+                    [sys.executable, "-m", "app.service_cli", "serve"],
+                    cwd=ROOT,
+                    env=extra,
+                    stdout=logs[-1],
+                    stderr=subprocess.STDOUT,
+                )
+            )
+            servers.append(Client(other, key))
+            wait_healthy(servers[-1], processes[-1], 120.0)
+        output["concurrent"] = concurrent_cases(
+            servers, admin, args.clients, args.concurrent_seconds, args.training_steps
+        )
     finally:
-        process.send_signal(signal.SIGTERM)
-        try:
-            process.wait(30)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
-        log.close()
+        for running in processes:
+            running.send_signal(signal.SIGTERM)
+        for running in processes:
+            try:
+                running.wait(30)
+            except subprocess.TimeoutExpired:
+                running.kill()
+                running.wait()
+        for handle in logs:
+            handle.close()
         output["machine"]["load_average_1m_end"] = round(os.getloadavg()[0], 2)
         if process.returncode not in (0, -signal.SIGTERM):
             output["serve_log_tail"] = (tmp / "serve.log").read_text()[-2000:]
