@@ -2,7 +2,10 @@
 operation, with an admin key, never get a server error, and every answer has a documented
 status code, content type and shape.
 
-``PUMPSCHED_SCHEMATHESIS_EXAMPLES`` sets the examples per operation (default 15).
+``PUMPSCHED_SCHEMATHESIS_EXAMPLES`` sets the examples per operation (default 5: the same
+document, with the same checks, gets 20 per operation against a served process on each
+database in ``tests/test_api_fuzz_served.py``; this quick in-process pass stays for
+development).
 """
 
 import os
@@ -23,7 +26,7 @@ from app import crud
 from app.db import make_engine, make_sessionmaker, upgrade
 from app.main import create_app
 
-EXAMPLES = int(os.environ.get("PUMPSCHED_SCHEMATHESIS_EXAMPLES", "15"))
+EXAMPLES = int(os.environ.get("PUMPSCHED_SCHEMATHESIS_EXAMPLES", "5"))
 CHECKS = [
     not_a_server_error, status_code_conformance, content_type_conformance,
     response_schema_conformance,
