@@ -61,6 +61,7 @@ def test_an_upload_of_any_name_is_imported(api: Api, train_set: Dataset) -> None
         ("/v1/policies", "GET"),
         ("/v1/api-keys", "GET, POST"),
         ("/v1/training-runs/x/cancel", "POST"),
+        ("/v1/datasets/generate", "POST"),
     ],
 )
 def test_a_method_a_path_lacks_is_405_listing_every_method(
@@ -70,6 +71,16 @@ def test_a_method_a_path_lacks_is_405_listing_every_method(
         answer = api.client.request(method, path, headers=api.headers["admin"])
         assert answer.status_code == 405, (method, answer.text)
         assert answer.headers["allow"] == methods
+
+
+def test_a_path_without_parameters_wins_over_a_templated_one(api: Api) -> None:
+    # the served Schemathesis run (allow-header check) found GET in the Allow of
+    # /v1/datasets/generate: /v1/datasets/{dataset_id} matched it too, and a GET of it was
+    # a 404 for the data set "generate"
+    answer = api.client.get("/v1/datasets/generate", headers=api.headers["admin"])
+    assert answer.status_code == 405, answer.text
+    assert answer.headers["allow"] == "POST"
+    assert api.get("/v1/datasets/0123456789abcdef", "admin").status_code == 404
 
 
 # --------------------------------------------------------------------------- item 7

@@ -96,14 +96,20 @@ class RouteTable:
 
     def match(self, path: str, method: str) -> tuple[RouteEntry | None, set[str]]:
         """The route of ``method`` on ``path`` (or ``None``), and every method of the
-        routes of ``path``."""
+        routes of ``path``.
+
+        As in OpenAPI, a path without parameters wins over a templated one that also
+        matches: ``/v1/datasets/generate`` has POST only, so a GET of it is a 405 (``Allow:
+        POST``), not the data set ``generate`` of ``/v1/datasets/{dataset_id}``."""
+        matching = [entry for entry in self.entries if entry.regex.match(path)]
+        if any("{" not in entry.path for entry in matching):
+            matching = [entry for entry in matching if "{" not in entry.path]
         found: RouteEntry | None = None
         allowed: set[str] = set()
-        for entry in self.entries:
-            if entry.regex.match(path):
-                allowed |= entry.methods
-                if found is None and method in entry.methods:
-                    found = entry
+        for entry in matching:
+            allowed |= entry.methods
+            if found is None and method in entry.methods:
+                found = entry
         return found, allowed
 
 
