@@ -1,6 +1,8 @@
 """Schemathesis over the whole OpenAPI document against a real ``pumpsched serve`` process:
 generated requests (valid and not) to every operation, over HTTP, with an admin key, never
-get a server error, and every answer has a documented status code, content type and shape.
+get a server error, and every answer has a documented status code, content type, headers
+and shape; a method a path lacks is a 405 with a true ``Allow``; a keyed route refuses a
+request without the key.
 
 The service (:class:`service_support.Served`: uvicorn, Alembic's migrations, the shipped
 default policy, no job worker) runs on a fresh SQLite file and, when
@@ -10,10 +12,11 @@ operation (default 20) besides Schemathesis' explicit and coverage cases, with a
 (derandomized). The fuzzer's admin key is unlimited (``PUMPSCHED_RATE_LIMITS=admin:0``), so
 that its bursts reach the routes instead of a 429; the other roles keep their limits.
 
-``tests/test_api_schema.py`` runs the same checks in process (the ASGI application, more
-examples); this test adds what only a served process has: the HTTP server (uvicorn's
-parsing, body limits and read timeout, keep-alive), the migrated database as ``serve``
-prepares it, the default policy registered at start-up, and PostgreSQL.
+``tests/test_api_schema.py`` runs the first four checks in process (the ASGI application,
+5 examples per operation: a quick pass); this test adds what only a served process has:
+the HTTP server (uvicorn's parsing, body limits and read timeout, keep-alive), the
+migrated database as ``serve`` prepares it, the default policy registered at start-up,
+and PostgreSQL.
 """
 
 from __future__ import annotations
@@ -32,9 +35,17 @@ import schemathesis
 from hypothesis import HealthCheck, settings
 from schemathesis.checks import not_a_server_error
 from schemathesis.specs.openapi.checks import (
+    allow_header_conformance,
     content_type_conformance,
+    ensure_resource_availability,
+    ignored_auth,
+    missing_required_header,
+    object_level_authorization,
+    response_headers_conformance,
     response_schema_conformance,
     status_code_conformance,
+    unsupported_method,
+    use_after_free,
 )
 from service_support import PG_ENV, ROOT, Served, pg_schema
 
@@ -43,9 +54,15 @@ from app.settings import Settings
 
 EXAMPLES = int(os.environ.get("PUMPSCHED_FUZZ_EXAMPLES", "20"))
 SEED = 19
+#: Those of tests/test_api_schema.py, and what only HTTP shows: headers, 405 with a true
+#: Allow, auth not ignored. Left out: negative_data_rejection (an unknown query parameter is
+#: ignored, as FastAPI does) and positive_data_acceptance (rules across fields, such as
+#: "tariff or tariff_eur_kwh, not both", which the document cannot state, give a 422).
 CHECKS = [
     not_a_server_error, status_code_conformance, content_type_conformance,
-    response_schema_conformance,
+    response_schema_conformance, response_headers_conformance, missing_required_header,
+    unsupported_method, allow_header_conformance, ignored_auth, use_after_free,
+    ensure_resource_availability, object_level_authorization,
 ]  # fmt: skip
 SHIPPED = ROOT / "data" / "policies" / "default"
 #: Seconds a generated request may take before the test fails (a stalled server).
