@@ -21,6 +21,8 @@ answers before it did):
   has nothing to do) and ``training`` (while the embedded worker runs a REM training run,
   submitted through the API on a 7-day set generated through ``POST /v1/datasets/generate``)
   — requests/s, p50, p99; goal ≥ 150 req/s and p99 ≤ 100 ms while a training job runs.
+  ``--servers N`` runs these two cases on N server processes (the others without job
+  workers, on the same database and data dir), the clients spread over them.
 
 The server runs one embedded worker (``PUMPSCHED_WORKERS=1``, idle until the training case)
 and no rate limit for the benchmark's keys (``PUMPSCHED_RATE_LIMITS=operate:0,admin:0``).
@@ -31,7 +33,7 @@ shipped ``data/policies/default/`` if the repository has one, else an untrained 
 here (inference costs the same). One JSON object is printed.
 
 Run: ``.venv/bin/python benchmarks/bench_api.py [--rate 50] [--seconds 20] [--clients 16]
-[--concurrent-seconds 30] [--only-concurrent]``.
+[--concurrent-seconds 30] [--servers 1] [--only-concurrent]``.
 """
 
 from __future__ import annotations
