@@ -22,7 +22,7 @@ from policies.collection import (
 )
 from policies.decision_policy import DecisionAgent
 from policies.evaluation import EvalConfig, evaluate
-from policies.learners import make_learner
+from policies.learners import Learner, make_learner
 from policies.operator_policy import OperatorPolicy
 from policies.replay.buffers import Batch
 from policies.training import TrainConfig, selection_score, train
@@ -182,6 +182,22 @@ def test_training_on_the_objective_reward_end_to_end(objective_set, tmp_path):
         sets=("simil",),
     ))  # fmt: skip
     assert simil.notes["sets"] == ["simil"] and simil.notes["simil"]["rho"] == 0.5
+
+
+def test_a_conservative_run_logs_its_term_and_loads_as_its_learner(objective_set, tmp_path):
+    """--algo cql and REM with --cql-alpha train end to end: the log has the TD part and
+    the conservative gap (≥ 0), and the artifact loads with its α."""
+    for algo, alpha in (("cql", None), ("rem", 0.25)):
+        config = TrainConfig(
+            algo=algo, reward="energy", steps=10, log_every=10, eval_days=0, encoder="mlp",
+            batch_size=16, select_every=0, cql_alpha=alpha,
+        )  # fmt: skip
+        train(objective_set, tmp_path / algo, config)
+        metrics = (tmp_path / algo / "metrics.jsonl").read_text().splitlines()
+        line = next(json.loads(x) for x in metrics if json.loads(x)["kind"] == "train")
+        assert line["cql_gap"] >= 0.0 and math.isfinite(line["td_loss"])
+        learner = Learner.load(tmp_path / algo / "policy.pt")
+        assert learner.algo == algo and learner.config.cql_alpha == (alpha or 1.0)
 
 
 def test_the_run_serves_its_best_candidate_on_the_training_days(objective_set, tmp_path):
