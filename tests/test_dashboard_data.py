@@ -104,7 +104,7 @@ def test_every_policy_shows_its_safe_flag_and_an_unsafe_one_only_shielded(
     expect(options).to_have_count(1)
     expect(options).to_have_text(re.compile(r"UNSAFE: only behind the shield\) behind the shield"))
     assert options.get_attribute("value").startswith("shield:")
-    safe = page.locator("#plant-policy option", has_text="rem-energy-s1")
+    safe = page.locator("#plant-policy option", has_text="rem-per-energy-s1")
     expect(safe).to_have_count(2)  # behind the shield and without it
     expect(safe.first).to_contain_text("safe")
     labels = page.locator("#rep-policies label", has_text="drains-the-tank")
