@@ -18,6 +18,7 @@ shows the forecaster's state (:func:`forecaster_status`).
 
 from __future__ import annotations
 
+import json
 import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -35,9 +36,9 @@ from app.settings import Settings
 from policies.forecast import DemandForecaster, ForecastConfig
 from policies.mpc import FORECASTER_FILE
 from simulator.dataset import MANIFEST_FILE, Dataset, read_dataset
+from simulator.demand import SECONDS_PER_DAY
 from simulator.errors import InputError
 from simulator.generate import GenerateConfig, generate_dataset
-from simulator.hydraulics import EngineConfig
 
 __all__ = [
     "FORECASTER_MIN_TRAIN_DAYS",
@@ -50,6 +51,7 @@ __all__ = [
     "generate",
     "link_dataset",
     "queue_forecaster",
+    "read_registered_dataset",
     "submit_generate",
 ]
 
@@ -58,7 +60,6 @@ __all__ = [
 FORECASTER_MIN_TRAIN_DAYS = 8
 #: The splits whose demand the forecaster learns (``pumpsched forecast train``'s default).
 FORECASTER_SPLITS = ("train",)
-_SECONDS_PER_DAY = 86_400
 _ACTIVE = ("queued", "running")
 
 
@@ -73,13 +74,9 @@ def forecaster_fits(config: ForecastConfig) -> int:
     return len(config.quantiles) * (2 if config.calibration_fraction > 0 else 1)
 
 
-def _train_days(rows_per_split: dict[str, int], step_seconds: int) -> float:
-    return int(rows_per_split.get("train", 0)) * step_seconds / _SECONDS_PER_DAY
-
-
 def _too_short(dataset: DataSet) -> str | None:
     """Why ``dataset`` can have no forecaster, or None."""
-    days = _train_days(dataset.rows_per_split, dataset.step_seconds)
+    days = int(dataset.rows_per_split.get("train", 0)) * dataset.step_seconds / SECONDS_PER_DAY
     if days >= FORECASTER_MIN_TRAIN_DAYS:
         return None
     return (
@@ -166,9 +163,8 @@ def submit_generate(session: Session, settings: Settings, request: DataSetGenera
         days = config.n_days()
     except InputError as exc:  # the model's bounds keep this from happening
         raise ConflictError(str(exc)) from exc
-    step = EngineConfig().step_seconds
-    train_rows = min(days, 365) * _SECONDS_PER_DAY // step
-    forecaster = _train_days({"train": train_rows}, step) >= FORECASTER_MIN_TRAIN_DAYS
+    # the train split is the set's first year: all its days when it is shorter than a year
+    forecaster = days >= FORECASTER_MIN_TRAIN_DAYS
     fits = forecaster_fits(forecast_config(settings)) if forecaster else 0
     name = request.label()
     asked = request.model_dump(mode="json")
@@ -246,9 +242,9 @@ def link_dataset(session: Session, job_id: str, worker_id: str, dataset_id: str)
     return bool(result.rowcount == 1)  # type: ignore[attr-defined]
 
 
-def _checked(folder: Path, ident: str, sha256: str) -> Dataset:
-    import json
-
+def read_registered_dataset(ident: str, folder: Path, sha256: str) -> Dataset:
+    """The registered data set ``ident`` in ``folder``; :class:`InputError` when its
+    manifest is unreadable or no longer has the registered ``sha256``."""
     try:
         manifest = json.loads((folder / MANIFEST_FILE).read_text())
     except (OSError, ValueError) as exc:
@@ -265,7 +261,7 @@ def fit_forecaster(
     split and save it there (``forecaster.joblib`` and its manifest, atomically);
     ``progress(fits done)`` before each model fit and at the end (it may raise to stop).
     Returns the figures of the job's result."""
-    dataset = _checked(folder, ident, sha256)
+    dataset = read_registered_dataset(ident, folder, sha256)
     config = forecast_config(settings)
     calls = 0
     total = forecaster_fits(config)

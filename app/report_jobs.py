@@ -13,7 +13,6 @@ atomically; the row keeps both files' paths and hashes and the summary.
 from __future__ import annotations
 
 import hashlib
-import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +22,7 @@ from sqlalchemy.orm import Session
 
 from app import crud
 from app.artifacts import json_safe
-from app.dataset_jobs import forecaster_status
+from app.dataset_jobs import forecaster_status, read_registered_dataset
 from app.errors import ConflictError, FieldError, NotFoundError
 from app.jobs import append_log
 from app.models import DataSet, Report
@@ -40,7 +39,6 @@ from policies.catalog import (
 )
 from policies.evaluation import RECORDED, EvalConfig
 from policies.mpc import is_mpc_spec, mpc_options
-from simulator.dataset import MANIFEST_FILE, Dataset, read_dataset
 from simulator.errors import InputError
 from simulator.files import file_sha256
 
@@ -191,16 +189,6 @@ class BuiltReport:
     html_sha256: str
 
 
-def _read_dataset(ident: str, folder: Path, sha256: str) -> Dataset:
-    try:
-        manifest = json.loads((folder / MANIFEST_FILE).read_text())
-    except (OSError, ValueError) as exc:
-        raise InputError(f"data set {ident} at {folder}: unreadable ({exc})") from exc
-    if manifest.get("sha256") != sha256:
-        raise InputError(f"data set {ident} at {folder} changed since it was registered")
-    return read_dataset(folder)
-
-
 @dataclass(frozen=True)
 class PreparedReport:
     """What a report job evaluates, read from the database (which it no longer needs)."""
@@ -240,7 +228,9 @@ def build_report(
     """Evaluate the report's policies and write it; ``progress(done, line)`` after each
     evaluation (it may raise to stop the job). :class:`InputError` on unusable input."""
     request, config, days = prepared.request, prepared.config, prepared.days
-    dataset = _read_dataset(request.dataset_id, prepared.dataset_folder, prepared.dataset_sha256)
+    dataset = read_registered_dataset(
+        request.dataset_id, prepared.dataset_folder, prepared.dataset_sha256
+    )
     results = []
     for i, (ref, spec) in enumerate(zip(request.policies, prepared.specs, strict=True)):
         evaluation, info = evaluate_spec(spec, dataset, config, days)
