@@ -314,17 +314,32 @@ class Learner:
 
     def td_terms(self, q: Tensor, y: Tensor, weights: Tensor, q_all: Tensor | None = None) -> Loss:
         """:class:`Loss` of the importance-weighted mean TD loss :math:`\\frac1B\\sum_i w_i\\,
-        \\ell(y_i - Q_i)`, plus the conservative term :meth:`conservative_gap` times
-        ``cql_alpha`` when that is > 0 (``q_all`` (B, A): the online Q(s, ·) that gave ``q``)."""
+        \\ell(y_i - Q_i)`, plus :meth:`add_conservative_term` (``q_all`` (B, A): the online
+        Q(s, ·) that gave ``q``; needed when ``cql_alpha`` > 0)."""
         per_sample = self.td_loss(q, y)
         terms: dict[str, Tensor] = {}
         if self.config.cql_alpha > 0.0:
             if q_all is None:
                 raise InputError(f"{type(self).__name__}: cql_alpha needs Q(s, ·) of the batch")
-            gap = self.conservative_gap(q_all, q)
-            terms = {"td_loss": (weights * per_sample).mean(), "cql_gap": (weights * gap).mean()}
-            per_sample = per_sample + self.config.cql_alpha * gap
+            terms["td_loss"] = (weights * per_sample).mean()
+            per_sample = self.add_conservative_term(per_sample, q_all, q, weights, terms)
         return Loss((weights * per_sample).mean(), q.detach(), (y - q).detach(), terms)
+
+    def add_conservative_term(
+        self,
+        per_sample: Tensor,
+        q_all: Tensor,
+        q: Tensor,
+        weights: Tensor,
+        terms: dict[str, Tensor],
+    ) -> Tensor:
+        """``per_sample`` (B,) + α · :meth:`conservative_gap` with α = ``cql_alpha``, the
+        weighted mean gap logged as ``terms["cql_gap"]``; ``per_sample`` itself when α = 0."""
+        if self.config.cql_alpha <= 0.0:
+            return per_sample
+        gap = self.conservative_gap(q_all, q)
+        terms["cql_gap"] = (weights * gap).mean()
+        return per_sample + self.config.cql_alpha * gap
 
     @staticmethod
     def conservative_gap(q_all: Tensor, q: Tensor) -> Tensor:

@@ -116,10 +116,7 @@ class BCQ(DoubleDQN):
             "imitation_loss": (t.weights * nll).mean(),
             "logit_loss": logit_loss.mean(),
         }
-        if self.config.cql_alpha > 0.0:
-            gap = self.conservative_gap(q_all[:, 0], q)
-            terms["cql_gap"] = (t.weights * gap).mean()
-            per_sample = per_sample + self.config.cql_alpha * gap
+        per_sample = self.add_conservative_term(per_sample, q_all[:, 0], q, t.weights, terms)
         return Loss((t.weights * per_sample).mean(), q.detach(), (y - q).detach(), terms)
 
     # ------------------------------------------------------------------ acting
