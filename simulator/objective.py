@@ -89,7 +89,7 @@ class ObjectiveConfig:
         :math:`c_{band}` per minute outside the band (1.0: 60 kWh a minute, more than any
         pump uses in an hour).
     violation_penalty
-        :math:`c_{viol}` per minute below the safety level or overflowing, on top (10.0).
+        :math:`c_{viol}` per minute below the safety level or overflowing, on top (1.0).
     quality_penalty
         :math:`c_{qual}` for a day whose level never fell below the quality level (20.0:
         1,200 kWh, a third of a day's energy).
@@ -139,6 +139,13 @@ class ObjectiveConfig:
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise InputError(f"objective {name} is {value!r}: it must be >= 0")
+        low, high = self.band_m
+        if not low < high:
+            raise InputError(
+                f"objective band [{low:g}, {high:g}] m is empty: the margins "
+                f"({self.low_margin_m:g} m above the safety level, {self.high_margin_m:g} m "
+                f"below the maximum {self.max_level_m:g} m) must leave a band"
+            )
         object.__setattr__(self, "refill_levels_m", tuple(float(v) for v in self.refill_levels_m))
         object.__setattr__(self, "refill_kwh_m3", tuple(float(v) for v in self.refill_kwh_m3))
         levels, prices = np.asarray(self.refill_levels_m), np.asarray(self.refill_kwh_m3)
@@ -151,6 +158,30 @@ class ObjectiveConfig:
             raise InputError("objective refill_levels_m must be strictly ascending")
         if len(prices) and not (np.isfinite(prices).all() and (prices > 0).all()):
             raise InputError("objective refill_kwh_m3 must be positive kWh/m³")
+
+    @property
+    def band_m(self) -> tuple[float, float]:
+        """The band [h_safe + m_l, h_max − m_h] (m) outside which each minute pays c_band."""
+        return (
+            self.limits.safety_level_m + self.low_margin_m,
+            self.max_level_m - self.high_margin_m,
+        )
+
+    @classmethod
+    def band_margins(
+        cls, low_m: float, high_m: float, max_level_m: float, limits: OperatingLimits | None = None
+    ) -> dict[str, float]:
+        """The margins (m) of the band [low_m, high_m]: ``low_margin_m`` = low − h_safe,
+        ``high_margin_m`` = h_max − high; an error names a band outside the limits."""
+        limits = limits or OperatingLimits()
+        safety = limits.safety_level_m
+        finite = bool(np.isfinite(low_m) and np.isfinite(high_m))
+        if not (finite and safety <= low_m < high_m <= max_level_m):
+            raise InputError(
+                f"band {low_m:g},{high_m:g} m: give LOW,HIGH with {safety:g} m (the safety "
+                f"level) <= LOW < HIGH <= {max_level_m:g} m (the tank's maximum)"
+            )
+        return {"low_margin_m": low_m - safety, "high_margin_m": max_level_m - high_m}
 
     @property
     def price_scale(self) -> float:
@@ -264,9 +295,8 @@ def objective_rewards(
         overflow=None if overflow is None else np.asarray(overflow, dtype=bool).reshape(-1),
     )
     low, high = flags.low_m.reshape(shape), flags.high_m.reshape(shape)
-    outside = (low < config.limits.safety_level_m + config.low_margin_m) | (
-        high > config.max_level_m - config.high_margin_m
-    )
+    band_low, band_high = config.band_m
+    outside = (low < band_low) | (high > band_high)
     violation = (flags.below_safety | flags.overflow).reshape(shape)
     reward = -energy * prices / scale
     reward -= config.band_penalty * minutes * outside

@@ -370,6 +370,15 @@ def test_data_transitions_refuses_bad_options_before_any_work(objective_set, cap
     assert main(["data", "transitions", str(objective_set), "--reward", "energy",
                  "--decision-minutes", "7"]) == 2  # fmt: skip
     assert "--decision-minutes 7" in capsys.readouterr().err
+    assert main(["data", "transitions", str(objective_set), "--reward", "energy",
+                 "--band", "3.3"]) == 2  # fmt: skip
+    assert "--band '3.3': give two levels in metres, LOW,HIGH" in capsys.readouterr().err
+    assert main(["data", "transitions", str(objective_set), "--reward", "energy",
+                 "--band", "3.3,10.5"]) == 2  # fmt: skip
+    assert "band 3.3,10.5 m: give LOW,HIGH" in capsys.readouterr().err
+    assert main(["data", "transitions", str(objective_set), "--reward", "pi1",
+                 "--band", "3.3,8.5"]) == 2  # fmt: skip
+    assert "--band is for the objective rewards" in capsys.readouterr().err
 
 
 def test_train_prints_the_served_candidate_and_refuses_bad_selection_options(

@@ -134,6 +134,25 @@ def test_missing_quality_and_overflow_are_penalised():
     assert r[0, -1] == pytest.approx(-config.quality_penalty)
 
 
+def test_a_lower_band_top_penalises_the_minutes_above_it():
+    level = np.full((1, STEPS), 4.8)
+    level[0, 30:33] = 8.7  # three minutes between 8.5 and 9.0 m
+    args = (np.zeros((1, STEPS)), level, level, np.zeros((1, STEPS), dtype=int), [0], [4.8])
+    lowered = _objective(**ObjectiveConfig.band_margins(3.3, 8.5, 10.0))
+    assert lowered.band_m == pytest.approx((3.3, 8.5))
+    assert objective_rewards(*args, lowered)[0, 30:33].tolist() == pytest.approx([-1.0] * 3)
+    assert objective_rewards(*args, _objective())[0, 30:33].tolist() == [0.0] * 3
+
+
+def test_a_band_outside_the_limits_is_refused():
+    with pytest.raises(InputError, match=r"band 2.5,8 m: give LOW,HIGH with 3 m"):
+        ObjectiveConfig.band_margins(2.5, 8.0, 10.0)
+    with pytest.raises(InputError, match=r"LOW < HIGH <= 10 m"):
+        ObjectiveConfig.band_margins(6.0, 5.0, 10.0)
+    with pytest.raises(InputError, match=r"band \[9, 8\] m is empty"):
+        _objective(low_margin_m=6.0, high_margin_m=2.0)
+
+
 def test_the_cost_reward_needs_a_tariff():
     with pytest.raises(InputError, match="needs a tariff"):
         _objective(kind="cost")

@@ -119,6 +119,22 @@ def _data_import(args: argparse.Namespace) -> None:
         print(line)
 
 
+def _band(spec: str | None, plant: PlantLayout) -> dict[str, float]:
+    """``--band LOW,HIGH`` (m) as the objective reward's margins (none: its defaults)."""
+    if spec is None:
+        return {}
+    from simulator.objective import ObjectiveConfig
+
+    parts = spec.split(",")
+    try:
+        low, high = (float(p) for p in parts) if len(parts) == 2 else (None, None)
+    except ValueError:
+        low = high = None
+    if low is None or high is None:
+        raise InputError(f"--band {spec!r}: give two levels in metres, LOW,HIGH (e.g. 3.3,8.5)")
+    return ObjectiveConfig.band_margins(low, high, plant.tank_max_level_m)
+
+
 def _objective_transitions(args: argparse.Namespace, dataset: Dataset, plant: PlantLayout) -> None:
     """``data transitions --reward energy|cost``: the decision sets, played and saved."""
     from tqdm import tqdm
@@ -137,7 +153,7 @@ def _objective_transitions(args: argparse.Namespace, dataset: Dataset, plant: Pl
         sets=tuple(s.strip() for s in args.sets.split(",") if s.strip()),
         copies=args.copies, epsilon=args.epsilon, seed=args.seed, policy=args.policy,
     )  # fmt: skip
-    objective = objective_config(args.reward, tariff(args.tariff))
+    objective = objective_config(args.reward, tariff(args.tariff), **_band(args.band, plant))
     t0 = time.perf_counter()
     bars: dict[str, tqdm[Any]] = {}
 
@@ -189,6 +205,7 @@ def _data_transitions(args: argparse.Namespace) -> None:
         return
     for name, default in (
         ("decision_minutes", 15), ("copies", 8), ("epsilon", 0.2), ("policy", None),
+        ("band", None),
     ):  # fmt: skip
         if getattr(args, name) != default:
             raise InputError(
@@ -340,6 +357,11 @@ def register(commands: Commands) -> None:
     trans.add_argument(
         "--seed", type=int, default=0, metavar="S", help="objective rewards: seed of the plays"
     )
+    trans.add_argument(
+        "--band", metavar="LOW,HIGH",
+        help="objective rewards: the levels (m) outside which every minute is penalised "
+        "(default 3.3,9.0: 0.3 m above the safety level, 1 m below the maximum)",
+    )  # fmt: skip
     trans.add_argument("--network", metavar="FILE.inp", help=NETWORK_HELP)
     trans.add_argument(
         "--tariff", metavar="SPEC",
