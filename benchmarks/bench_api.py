@@ -23,6 +23,13 @@ answers before it did):
   — requests/s, p50, p99; goal ≥ 150 req/s and p99 ≤ 100 ms while a training job runs.
   ``--servers N`` runs these two cases on N server processes (the others without job
   workers, on the same database and data dir), the clients spread over them.
+* ``cpu_per_request``: the server processes' CPU time (user + system, all their threads,
+  from ``/proc/<pid>/stat``; job workers are processes of their own and not counted) per
+  answered recommendation: one client sending ``--cpu-requests`` (500) requests one after
+  the other (``sequential``), and in each concurrent case (``server_cpu_ms_per_request``).
+  Unlike requests/s it hardly depends on what else runs on the machine, so it compares two
+  versions measured on a loaded machine: ``--root DIR`` serves the source tree ``DIR``
+  (e.g. an older commit's ``git archive``) instead of this repository.
 
 The server runs one embedded worker (``PUMPSCHED_WORKERS=1``, idle until the training case)
 and no rate limit for the benchmark's keys (``PUMPSCHED_RATE_LIMITS=operate:0,admin:0``).
@@ -33,7 +40,7 @@ shipped ``data/policies/default/`` if the repository has one, else an untrained 
 here (inference costs the same). One JSON object is printed.
 
 Run: ``.venv/bin/python benchmarks/bench_api.py [--rate 50] [--seconds 20] [--clients 16]
-[--concurrent-seconds 30] [--servers 1] [--only-concurrent]``.
+[--concurrent-seconds 30] [--servers 1] [--only-concurrent] [--cpu-requests 500] [--root DIR]``.
 """
 
 from __future__ import annotations
@@ -131,6 +138,27 @@ class Client:
         raise AssertionError("unreachable")
 
 
+def process_cpu_seconds(pids: list[int]) -> float | None:
+    """CPU time (s, user + system of every thread) the processes ``pids`` have used so far;
+    ``None`` where ``/proc`` is missing (not Linux)."""
+    total = 0.0
+    ticks = os.sysconf("SC_CLK_TCK")
+    for pid in pids:
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            return None
+        total += (int(fields[11]) + int(fields[12])) / ticks  # utime, stime
+    return total
+
+
+def cpu_ms_per_request(before: float | None, after: float | None, requests: int) -> float | None:
+    """Milliseconds of CPU per request between two :func:`process_cpu_seconds` readings."""
+    if before is None or after is None or requests == 0:
+        return None
+    return round(1000.0 * (after - before) / requests, 2)
+
+
 def percentiles(values: list[float]) -> dict[str, float]:
     ms = np.asarray(values) * 1000.0
     return {
@@ -223,11 +251,17 @@ def recommendation_bodies(n: int, seed: int = 0) -> list[dict[str, Any]]:
 
 
 def closed_loop(
-    servers: list[Client], path: str, bodies: list[Any], clients: int, seconds: float
+    servers: list[Client],
+    path: str,
+    bodies: list[Any],
+    clients: int,
+    seconds: float,
+    pids: list[int] | None = None,
 ) -> dict[str, Any]:
     """``clients`` threads, each sending ``bodies`` in turn (from its own offset) over its own
     keep-alive connection, the next as soon as the last is answered, for ``seconds``; client
-    i talks to ``servers[i % len(servers)]``."""
+    i talks to ``servers[i % len(servers)]``; with ``pids`` (the servers' processes) also
+    their CPU time per request."""
     results: list[list[tuple[int, float]]] = [[] for _ in range(clients)]
     start = threading.Barrier(clients + 1)
     deadline = [0.0]
@@ -246,12 +280,14 @@ def closed_loop(
     for thread in threads:
         thread.start()
     load_before = os.getloadavg()[0]
+    cpu_before = process_cpu_seconds(pids or [])
     t0 = time.perf_counter()
     deadline[0] = t0 + seconds
     start.wait()
     for thread in threads:
         thread.join()
     elapsed = time.perf_counter() - t0
+    cpu_after = process_cpu_seconds(pids or [])
     flat = [item for mine in results for item in mine]
     statuses: dict[str, int] = {}
     for status, _ in flat:
@@ -266,6 +302,7 @@ def closed_loop(
         "requests_per_s": round(rate, 1),
         "statuses": statuses,
         **figures,
+        "server_cpu_ms_per_request": cpu_ms_per_request(cpu_before, cpu_after, len(flat)),
         "load_average_1m": [round(load_before, 2), round(os.getloadavg()[0], 2)],
         "goal": "≥ 150 req/s and p99 ≤ 100 ms while a training job runs",
         "goal_met": rate >= 150.0 and figures["p99_ms"] <= 100.0,
@@ -324,17 +361,42 @@ def start_training(admin: Client, steps: int) -> tuple[str, dict[str, Any]]:
     }
 
 
+def sequential_cpu(client: Client, pid: int, count: int) -> dict[str, Any]:
+    """``count`` recommendations one after the other (one client, no concurrency): the
+    server's CPU time per request and the latency."""
+    bodies = recommendation_bodies(count, seed=3)
+    latencies, statuses = [], {}
+    before = process_cpu_seconds([pid])
+    for body in bodies:
+        status, seconds, _ = client.request("POST", "/v1/recommendations", body)
+        statuses[str(status)] = statuses.get(str(status), 0) + 1
+        latencies.append(seconds)
+    after = process_cpu_seconds([pid])
+    return {
+        "requests": count,
+        "statuses": statuses,
+        "server_cpu_ms_per_request": cpu_ms_per_request(before, after, count),
+        **percentiles(latencies),
+        "load_average_1m": round(os.getloadavg()[0], 2),
+    }
+
+
 def concurrent_cases(
-    servers: list[Client], admin: Client, clients: int, seconds: float, steps: int
+    servers: list[Client],
+    admin: Client,
+    clients: int,
+    seconds: float,
+    steps: int,
+    pids: list[int] | None = None,
 ) -> dict[str, Any]:
     """The closed-loop case idle, then while a training run updates (cancelled after)."""
     bodies = recommendation_bodies(4000, seed=2)
     closed_loop(servers, "/v1/recommendations", bodies[:400], clients, 3.0)  # warm-up
     result: dict[str, Any] = {
-        "idle": closed_loop(servers, "/v1/recommendations", bodies, clients, seconds)
+        "idle": closed_loop(servers, "/v1/recommendations", bodies, clients, seconds, pids)
     }
     path, training = start_training(admin, steps)
-    busy = closed_loop(servers, "/v1/recommendations", bodies, clients, seconds)
+    busy = closed_loop(servers, "/v1/recommendations", bodies, clients, seconds, pids)
     _, _, payload = admin.request("GET", path)
     job = json.loads(payload)
     training["state_at_end"] = job["state"]
@@ -406,13 +468,28 @@ def main() -> None:
     parser.add_argument("--policy", type=Path, help="directory of the default policy")
     parser.add_argument("--clients", type=int, default=16, help="closed-loop clients (16)")
     parser.add_argument(
-        "--concurrent-seconds", type=float, default=30.0, help="per concurrent case (30 s)"
+        "--concurrent-seconds",
+        type=float,
+        default=30.0,
+        help="per concurrent case (30 s; 0: skip the concurrent cases)",
     )
     parser.add_argument(
         "--training-steps", type=int, default=2_000_000, help="the busy case's run (cancelled)"
     )
     parser.add_argument(
         "--only-concurrent", action="store_true", help="skip the open-loop and schedule cases"
+    )
+    parser.add_argument(
+        "--cpu-requests",
+        type=int,
+        default=500,
+        help="sequential recommendations of the CPU-per-request case (500; 0: skip it)",
+    )
+    parser.add_argument(
+        "--root",
+        type=Path,
+        default=ROOT,
+        help="the source tree to serve (default: this repository)",
     )
     parser.add_argument(
         "--servers",
@@ -422,6 +499,7 @@ def main() -> None:
         "on the same database and data dir, the clients spread over them)",
     )
     args = parser.parse_args()
+    root = args.root.resolve()
 
     tmp = Path(tempfile.mkdtemp(prefix="pumpsched-bench-api-"))
     source = make_default(tmp / "data" / "policies" / "default", args.policy)
@@ -440,7 +518,7 @@ def main() -> None:
     logs = [(tmp / "serve.log").open("wb")]
     process = subprocess.Popen(
         [sys.executable, "-m", "app.service_cli", "serve"],
-        cwd=ROOT, env=env, stdout=logs[0], stderr=subprocess.STDOUT,
+        cwd=root, env=env, stdout=logs[0], stderr=subprocess.STDOUT,
     )  # fmt: skip
     processes = [process]
     client = Client(port, key)
@@ -452,6 +530,7 @@ def main() -> None:
             "python": platform.python_version(),
         },
         "default_policy": source,
+        "source_tree": str(root),
     }
     try:
         output["startup_s"] = round(wait_healthy(client, process, 120.0), 2)
@@ -464,17 +543,20 @@ def main() -> None:
         for body in recommendation_bodies(50, seed=1):  # warm the server's threads
             client.request("POST", "/v1/recommendations", body)
             client.request("GET", "/healthz")
+        if args.cpu_requests > 0:
+            output["cpu_per_request"] = sequential_cpu(client, process.pid, args.cpu_requests)
         if not args.only_concurrent:
             output.update(open_loop_cases(client, args))
         servers = [client]
-        for i in range(1, args.servers):  # more server processes, no job worker
+        extra_servers = args.servers - 1 if args.concurrent_seconds > 0 else 0
+        for i in range(1, 1 + extra_servers):  # more server processes, no job worker
             other = free_port()
             logs.append((tmp / f"serve-{i}.log").open("wb"))
             extra = {**env, "PUMPSCHED_WORKERS": "0", "PUMPSCHED_PORT": str(other)}
             processes.append(
                 subprocess.Popen(
                     [sys.executable, "-m", "app.service_cli", "serve"],
-                    cwd=ROOT,
+                    cwd=root,
                     env=extra,
                     stdout=logs[-1],
                     stderr=subprocess.STDOUT,
@@ -482,9 +564,11 @@ def main() -> None:
             )
             servers.append(Client(other, key))
             wait_healthy(servers[-1], processes[-1], 120.0)
-        output["concurrent"] = concurrent_cases(
-            servers, admin, args.clients, args.concurrent_seconds, args.training_steps
-        )
+        if args.concurrent_seconds > 0:
+            output["concurrent"] = concurrent_cases(
+                servers, admin, args.clients, args.concurrent_seconds, args.training_steps,
+                [running.pid for running in processes],
+            )  # fmt: skip
     finally:
         for running in processes:
             running.send_signal(signal.SIGTERM)
