@@ -1,4 +1,4 @@
-"""``pumpsched data generate|import|transitions|info``: operation data sets."""
+"""``pumpsched data generate|import|transitions|export|info``: operation data sets."""
 
 from __future__ import annotations
 
@@ -247,6 +247,61 @@ def _data_transitions(args: argparse.Namespace) -> None:
         )
 
 
+def _data_export(args: argparse.Namespace) -> None:
+    """``data export DIR --format minari --out NAME``: the transitions as a Minari data set."""
+    from tqdm import tqdm
+
+    from simulator.files import json_safe
+    from simulator.minari_export import EXPORT_FORMATS, export_minari
+
+    if args.format not in EXPORT_FORMATS:
+        raise InputError(
+            f"--format {args.format!r}: unknown; the formats are {', '.join(EXPORT_FORMATS)}"
+        )
+    sets = None
+    if args.sets is not None:
+        sets = tuple(s.strip() for s in args.sets.split(",") if s.strip())
+        if not sets:
+            raise InputError(f"--sets {args.sets!r}: give set names, e.g. operators,perturbed")
+    bars: list[tqdm[Any]] = []  # made at the first episodes written, after every check
+
+    def progress(done: int, total: int) -> None:
+        if not bars:
+            bars.append(tqdm(total=total, unit="day", disable=None, file=sys.stderr))
+        bars[0].n = done
+        bars[0].refresh()
+
+    try:
+        result = export_minari(
+            args.directory, args.out, reward=args.reward, sets=sets, split=args.split,
+            root=args.root, force=args.force, progress=progress,
+        )  # fmt: skip
+    finally:
+        for bar in bars:
+            bar.close()
+    if args.json:
+        print(json.dumps(json_safe(result.as_dict()), indent=2))
+        return
+    sets_text = ", ".join(f"{name} {days:,}" for name, days in result.sets.items())
+    steps = (
+        f"{result.steps:,} decisions every {result.decision_minutes} min"
+        if result.decision_minutes is not None
+        else f"{result.steps:,} minute steps"
+    )
+    evaluation = (
+        f", eval env on the {result.eval_split} split" if result.eval_split else ", no eval env"
+    )
+    print(
+        f"{result.reward} → Minari data set {result.dataset_id}: {result.episodes:,} days "
+        f"({sets_text}) of split {result.split}, {steps}, reward sum {result.reward_sum:,.2f}; "
+        f"env {result.env_id}{evaluation} → {result.path} ({result.seconds} s)"
+    )
+    print(
+        f"load it with MINARI_DATASETS_PATH={result.root} and "
+        f"minari.load_dataset({result.dataset_id!r})"
+    )
+
+
 def _data_info(args: argparse.Namespace) -> None:
     from simulator.dataset import read_dataset
 
@@ -256,8 +311,11 @@ def _data_info(args: argparse.Namespace) -> None:
 
 
 def register(commands: Commands) -> None:
-    """Add ``data generate``, ``data import``, ``data transitions`` and ``data info``."""
-    data = commands.add_parser("data", help="operation data sets: generate, import, inspect")
+    """Add ``data generate``, ``data import``, ``data transitions``, ``data export`` and
+    ``data info``."""
+    data = commands.add_parser(
+        "data", help="operation data sets: generate, import, inspect, export"
+    )
     data_commands = data.add_subparsers(dest="data_command", required=True, metavar="ACTION")
     gen = data_commands.add_parser(
         "generate",
@@ -370,6 +428,53 @@ def register(commands: Commands) -> None:
     )  # fmt: skip
     trans.add_argument("--json", action="store_true", help="print JSON")
     trans.set_defaults(handler=_data_transitions)
+
+    export = data_commands.add_parser(
+        "export",
+        help="write a data set's transitions as a standard offline-RL data set (Minari)",
+        description=(
+            "Write the transitions of one reward (built by `pumpsched data transitions`) as "
+            "a Minari data set: one episode per operating day, the logged actions, the "
+            "rewards as stored, and the Gymnasium spec of the environment "
+            "(pumpsched/Decisions-v0 for energy and cost, pumpsched/Minutes-v0 for pi1 "
+            "and pi2) that rebuilds the problem from DIR, so that "
+            "minari.load_dataset(NAME).recover_environment() gives it back. Written under "
+            "--root, else MINARI_DATASETS_PATH, else ~/.minari/datasets; nothing is "
+            "downloaded."
+        ),
+    )
+    export.add_argument("directory", metavar="DIR", help="data-set directory")
+    export.add_argument(
+        "--format", default="minari", metavar="FORMAT",
+        help="the data-set format: minari (the default and, so far, the only one)",
+    )  # fmt: skip
+    export.add_argument(
+        "--out", required=True, metavar="NAME",
+        help="the Minari data-set id, (NAMESPACE/)NAME-vN, e.g. pumpsched/worms-energy-v0",
+    )  # fmt: skip
+    export.add_argument(
+        "--reward", choices=[*REWARD_KINDS, *OBJECTIVE_KINDS], default="energy",
+        help="whose transitions-<reward>.npz: energy (default), cost, pi1 or pi2",
+    )  # fmt: skip
+    export.add_argument(
+        "--sets", metavar="LIST",
+        help="energy and cost: which sets of the transitions (default every set they hold, "
+        "e.g. operators,perturbed,simil)",
+    )  # fmt: skip
+    export.add_argument(
+        "--split", choices=[*SPLITS, "all"], default="train",
+        help="the split whose days are exported (default train: what `pumpsched train` "
+        "learns from)",
+    )  # fmt: skip
+    export.add_argument(
+        "--root", metavar="DIR",
+        help="Minari's data-set root (default MINARI_DATASETS_PATH, else ~/.minari/datasets)",
+    )  # fmt: skip
+    export.add_argument(
+        "--force", action="store_true", help="replace a Minari data set of the same id"
+    )
+    export.add_argument("--json", action="store_true", help="print JSON")
+    export.set_defaults(handler=_data_export)
 
     show = data_commands.add_parser(
         "info", help="rows, action shares and constraint counts of a data set"
