@@ -153,7 +153,8 @@ def _objective_transitions(args: argparse.Namespace, dataset: Dataset, plant: Pl
         sets=tuple(s.strip() for s in args.sets.split(",") if s.strip()),
         copies=args.copies, epsilon=args.epsilon, seed=args.seed, policy=args.policy,
     )  # fmt: skip
-    objective = objective_config(args.reward, tariff(args.tariff), **_band(args.band, plant))
+    band: dict[str, Any] = _band(args.band, plant)  # the margins, typed for the overrides
+    objective = objective_config(args.reward, tariff(args.tariff), **band)
     t0 = time.perf_counter()
     bars: dict[str, tqdm[Any]] = {}
 
