@@ -17,9 +17,11 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import torch
 from numpy.typing import NDArray
 
 from policies.learners import Learner
+from policies.learners.base import masked
 from simulator.decisions import DecisionConfig, DecisionTracker, MinuteView
 from simulator.errors import InputError
 from simulator.problem import ProblemConfig
@@ -118,7 +120,11 @@ class DecisionAgent:
 
     def __call__(self, obs: NDArray[np.float32]) -> NDArray[np.int64]:
         """The actions (B,) for minute observation stacks (B, stack, features)."""
-        decide = self.observe(obs)
+        return self._decide(self.observe(obs))
+
+    def _decide(self, decide: NDArray[np.bool_]) -> NDArray[np.int64]:
+        """The actions (B,) after :meth:`observe`: the learner's for the episodes that
+        ``decide``, the held ones for the others."""
         if decide.any():
             rows = np.flatnonzero(decide)
             stack = self.tracker.stack()[rows]
@@ -126,6 +132,26 @@ class DecisionAgent:
             self._held[rows] = self.learner.act(stack, mask)
             self.decisions[rows] += 1
         return self._held.copy()
+
+    def scored(self, obs: NDArray[np.float32]) -> tuple[NDArray[np.int64], NDArray[np.float32]]:
+        """A call (the actions (B,) for ``obs``) and the Q-values (B, A) of the decision
+        state it leaves (:meth:`q_values`), as ``self(obs)`` then ``self.q_values()`` give
+        them, with one forward pass where that gives the same numbers: every episode
+        decides now and the learner acts by the masked argmax of its Q-values (all but
+        BCQ); else with the two passes."""
+        decide = self.observe(obs)
+        plain = type(self.learner).action_tensor is Learner.action_tensor
+        if not (plain and decide.all()):
+            return self._decide(decide), self.q_values()[0]
+        learner = self.learner
+        stack = self.tracker.stack()
+        with torch.inference_mode():
+            q = learner.q_tensor(learner.obs_tensor(stack))
+            allowed = learner.mask_tensor(self.tracker.mask(), len(stack))
+            self._held[:] = masked(q, allowed).argmax(dim=1).numpy().astype(np.int64)
+            scores = q.numpy()
+        self.decisions += 1
+        return self._held.copy(), scores
 
     def q_values(self) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
         """Q-values (B, A) of the current decision state and its start mask (after

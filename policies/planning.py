@@ -89,6 +89,7 @@ engine's energy (kWh) and, with a 24-hour tariff, its cost, and the daily constr
 
 from __future__ import annotations
 
+import functools
 import math
 import time as clock
 from collections.abc import Callable, Sequence
@@ -315,6 +316,10 @@ def _action(model: PumpModel, name: object, field_name: str) -> int:
     return model.actions.index(name)
 
 
+#: The times a request may give: [1970-01-01, 2200-01-01).
+_FIRST_TIME, _END_TIME = pd.Timestamp("1970-01-01"), pd.Timestamp("2200-01-01")
+
+
 def _check_time(value: pd.Timestamp | str, field_name: str, step_seconds: int) -> pd.Timestamp:
     try:
         stamp = pd.Timestamp(value)
@@ -326,7 +331,7 @@ def _check_time(value: pd.Timestamp | str, field_name: str, step_seconds: int) -
         raise PlanningInputError(
             field_name, f"{field_name} {value!r}: give naive plant standard time (no offset)"
         )
-    if not pd.Timestamp("1970-01-01") <= stamp < pd.Timestamp("2200-01-01"):
+    if not _FIRST_TIME <= stamp < _END_TIME:
         raise PlanningInputError(field_name, f"{field_name} {value!r}: give a date in 1970–2199")
     return stamp.floor(pd.Timedelta(seconds=step_seconds))
 
@@ -409,7 +414,7 @@ def _now(state: PlantNow, model: PumpModel, level_field: str, time_field: str) -
         levels = np.full(since_midnight, level)
         demands = np.full(since_midnight, demand)
     today = min(len(actions), int((when - when.normalize()).total_seconds()) // step)
-    used = {int(a) for a in actions[len(actions) - today :].tolist() if a} | (
+    used = {int(a) for a in np.unique(actions[len(actions) - today :]).tolist() if a} | (
         {running} if running else set()
     )
     quality = bool((levels[len(levels) - today :] < OperatingLimits().quality_level_m).any())
@@ -606,9 +611,40 @@ def _check_problem(problem: ProblemConfig, model: PumpModel) -> None:
 # ---------------------------------------------------------------------- demand
 def expected_demand_m3h(start: pd.Timestamp, steps: int, step_seconds: int) -> NDArray[np.float64]:
     """The demand model's expectation (m³/h) for ``steps`` steps of ``step_seconds`` from
-    ``start``: what a schedule plans on when it is given no forecast."""
+    ``start``: what a schedule plans on when it is given no forecast.
+
+    :func:`~simulator.demand.default_demand_m3h` depends on the time of day only: for a
+    naive ``start`` on whole seconds and a step that divides the day, the values are taken
+    from the day's profile (:func:`_expected_day_m3h`, computed once per step), the same
+    numbers at the same indices; otherwise they are computed for the dates.
+    """
+    stamp = pd.Timestamp(start)
+    if (
+        stamp.tz is None
+        and step_seconds > 0
+        and _SECONDS_PER_DAY % step_seconds == 0
+        and stamp.microsecond == 0
+        and stamp.nanosecond == 0
+    ):
+        profile = _expected_day_m3h(step_seconds)
+        seconds = stamp.hour * 3600 + stamp.minute * 60 + stamp.second
+        index = (seconds // step_seconds + np.arange(steps, dtype=np.int64)) % len(profile)
+        values: NDArray[np.float64] = profile[index]
+        return values
     times = pd.date_range(start, periods=steps, freq=pd.Timedelta(seconds=step_seconds))
     return default_demand_m3h(times, step_seconds, DemandConfig())
+
+
+@functools.lru_cache(maxsize=8)
+def _expected_day_m3h(step_seconds: int) -> NDArray[np.float64]:
+    """``(steps,)`` the demand model's expectation (m³/h) of each step of a day from 00:00
+    (the same for every date), read-only; ``step_seconds`` divides the day."""
+    times = pd.date_range(
+        "2000-01-01", periods=_SECONDS_PER_DAY // step_seconds, freq=f"{step_seconds}s"
+    )
+    profile = default_demand_m3h(times, step_seconds, DemandConfig())
+    profile.flags.writeable = False
+    return profile
 
 
 def _ahead(
@@ -855,8 +891,8 @@ def recommend(
         obs = _tracker(planned.problem, now).observe(now.level_m, now.demand_m3h)[None]
         if planned.decision is not None:
             agent = _resume_agent(planned.decision, now, model)
-            proposed = int(agent(obs)[0])
-            q, _ = agent.q_values()
+            actions, q = agent.scored(obs)
+            proposed = int(actions[0])
             scores = q[0].astype(np.float64)
             score_kind = "q_value"
         elif planned.learner is not None:

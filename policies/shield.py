@@ -160,6 +160,10 @@ class ShieldConfig:
             raise InputError(f"demand_margin {self.demand_margin}: it must be below 1")
 
 
+#: The settings of a verdict given none (a frozen dataclass: shared).
+_DEFAULT_CONFIG = ShieldConfig()
+
+
 # ---------------------------------------------------------------------- the core check
 @dataclass(frozen=True)
 class _Outlook:
@@ -365,14 +369,32 @@ def shield_verdict(
     model, config
         The tabulated pump model (default: the reference's) and the shield's settings.
     """
-    config = config or ShieldConfig()
+    config = config or _DEFAULT_CONFIG
     model = model or pump_model()
     checked = state.checked(model)
     index = model.action_index(proposed, "proposed")
     steps = max(1, round(config.lookahead_minutes * 60 / model.step_seconds))
     window = _window(demand_m3h, steps)[None, :]
     fresh = _fresh(model, np.array([checked.used_mask]), np.array([checked.previous]))
-    outlook = _outlook(model, np.array([checked.level_m]), window, fresh, config)
+    level = np.array([checked.level_m])
+    # The proposal alone first (each trajectory is integrated on its own: the same numbers
+    # as in the whole table); the whole table only when a substitute must be chosen.
+    own = _outlook(model, level, window, fresh, config, np.array([[index]]))
+    if bool(own.safe[0, 0]):
+        low, high = float(own.low_m[0, 0]), float(own.high_m[0, 0])
+        return ShieldVerdict(
+            proposed=model.actions[index],
+            action=model.actions[index],
+            safe=True,
+            intervened=False,
+            reason="",
+            proposed_min_level_m=low,
+            proposed_max_level_m=high,
+            action_min_level_m=low,
+            action_max_level_m=high,
+            lookahead_minutes=config.lookahead_minutes,
+        )
+    outlook = _outlook(model, level, window, fresh, config)
     safe = bool(outlook.safe[0, index])
     chosen = index if safe else int(_cheapest(outlook, fresh)[0])
     return ShieldVerdict(

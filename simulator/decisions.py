@@ -45,6 +45,7 @@ evaluation's view), to float32 rounding of the decoded minute observation (teste
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
@@ -305,8 +306,55 @@ class DayDecisions:
 
 
 def _month_of(dates: pd.DatetimeIndex) -> NDArray[np.float64]:
+    """``(D,)`` the month (1–12) of each date, as floats; a few dates without pandas'
+    field machinery (a recommendation's one day)."""
+    if len(dates) <= 8:
+        return np.array([stamp.month for stamp in dates], dtype=np.float64)
     result: NDArray[np.float64] = dates.month.to_numpy(dtype=np.float64)
     return result
+
+
+#: The dates of no episode (an index is immutable: shared).
+_NO_DATES = pd.DatetimeIndex([]).normalize()
+
+#: Days whose expected remaining demand :class:`DecisionTracker` keeps once computed (11.5
+#: kB each at 1-min steps): the few days a service is asked about, not evaluation years.
+REMAINING_CACHE_DAYS = 512
+
+
+def _remaining_m3(
+    dates: pd.DatetimeIndex, step_seconds: int, demand: DemandConfig
+) -> NDArray[np.float64]:
+    """``(D, steps)`` the demand model's expected demand (m³) from each step of each of
+    ``dates`` to the day's end: ``expected_remaining_demand`` of the module doc."""
+    expected = expected_demand_m3h(dates, step_seconds, demand) * (step_seconds / 3600.0)
+    result: NDArray[np.float64] = np.cumsum(expected[:, ::-1], axis=1)[:, ::-1]
+    return result
+
+
+@functools.lru_cache(maxsize=REMAINING_CACHE_DAYS)
+def _remaining_of_day(
+    date: pd.Timestamp, step_seconds: int, demand: DemandConfig
+) -> NDArray[np.float64]:
+    """``(steps,)`` :func:`_remaining_m3` of the single day ``date`` (00:00), computed once
+    per (date, step, demand model) and read-only. A pure function of its arguments, so the
+    cache never holds a stale row."""
+    row = np.ascontiguousarray(_remaining_m3(pd.DatetimeIndex([date]), step_seconds, demand)[0])
+    row.flags.writeable = False
+    return row
+
+
+def _remaining_rows(
+    dates: pd.DatetimeIndex, step_seconds: int, demand: DemandConfig
+) -> NDArray[np.float64]:
+    """``(D, steps)`` :func:`_remaining_m3` of ``dates`` as a new array: one day (a
+    recommendation, a schedule) from :func:`_remaining_of_day`, computed as before for that
+    day alone; several days (an evaluation's batch) computed together, as before."""
+    if len(dates) == 0:
+        return np.zeros((0, 86_400 // step_seconds))
+    if len(dates) == 1:
+        return _remaining_of_day(dates[0], step_seconds, demand)[None, :].copy()
+    return _remaining_m3(dates, step_seconds, demand)
 
 
 def day_decisions(
@@ -398,11 +446,14 @@ class DecisionTracker:
     def start_days(self, dates: Sequence[Any]) -> None:
         """Begin ``len(dates)`` episodes at 00:00 of ``dates``."""
         c = self.config
-        self._dates = pd.DatetimeIndex([pd.Timestamp(d) for d in dates]).normalize()
+        if len(dates):
+            self._dates = pd.DatetimeIndex([pd.Timestamp(d) for d in dates]).normalize()
+        else:  # an agent made or emptied: no pandas work
+            self._dates = _NO_DATES
         batch = len(self._dates)
         pumps = c.n_actions - 1
-        expected = expected_demand_m3h(self._dates, c.step_seconds, c.demand) * self._hours
-        self._remaining = np.cumsum(expected[:, ::-1], axis=1)[:, ::-1]
+        self._remaining = _remaining_rows(self._dates, c.step_seconds, c.demand)
+        self._month = _month_of(self._dates)
         self._so_far = np.zeros(batch)
         self._started = np.zeros((batch, pumps), dtype=bool)
         self._quality = np.zeros(batch, dtype=bool)
@@ -470,8 +521,10 @@ class DecisionTracker:
         new_day = step <= self._last_step
         if new_day.any():
             self._dates = self._dates.where(~new_day, self._dates + pd.Timedelta(days=1))
-            expected = expected_demand_m3h(self._dates[new_day], c.step_seconds, c.demand)
-            self._remaining[new_day] = np.cumsum((expected * self._hours)[:, ::-1], axis=1)[:, ::-1]
+            self._remaining[new_day] = _remaining_rows(
+                self._dates[new_day], c.step_seconds, c.demand
+            )
+            self._month = _month_of(self._dates)
         fresh_day = new_day | (self._last_step < 0)
         # a new day: nothing started, quality not yet met, nothing delivered
         self._so_far[fresh_day] = 0.0
@@ -498,7 +551,7 @@ class DecisionTracker:
         minute = step * c.step_seconds / 60.0
         raw[:, 4 + 2 * n] = minute
         raw[:, 5 + 2 * n] = _MINUTES_PER_DAY - minute
-        raw[:, 6 + 2 * n] = _month_of(self._dates)
+        raw[:, 6 + 2 * n] = self._month
         raw[:, 7 + 2 * n] = self._quality
         self._row = _normalise(raw, self._low, self._span)
         decide = self.is_decision()
