@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from dataclasses import asdict
 from typing import Any, TypeVar
 
-from sqlalchemy import ColumnElement, func, select, update
+from sqlalchemy import ColumnElement, bindparam, func, select, update
 from sqlalchemy.orm import Session
 
 from app.db import utcnow
@@ -114,9 +114,13 @@ def find_api_key(session: Session, key: str, secret: bytes) -> ApiKey | None:
     SHA-256 of earlier versions (:func:`needs_rehash` tells; :func:`rehash_api_key`
     re-hashes it)."""
     digests = [hash_key(key, secret), legacy_hash(key)]
-    return session.scalar(
-        select(ApiKey).where(ApiKey.key_hash.in_(digests), ApiKey.revoked_at.is_(None))
-    )
+    return session.scalar(_ACTIVE_KEY, {"digests": digests})
+
+
+#: The lookup of :func:`find_api_key`, built once (it runs before every keyed request).
+_ACTIVE_KEY = select(ApiKey).where(
+    ApiKey.key_hash.in_(bindparam("digests", expanding=True)), ApiKey.revoked_at.is_(None)
+)
 
 
 def needs_rehash(row: ApiKey, key: str) -> bool:

@@ -27,13 +27,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import pandas as pd
-from sqlalchemy import select
+from sqlalchemy import bindparam, select
 from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 
 from app import crud
 from app.artifacts import json_safe, register_policy
-from app.errors import ConflictError, FieldError, NotFoundError
+from app.errors import ConflictError, FieldError
 from app.models import Policy, Schedule
 from app.schemas import evaluation_is_safe
 from app.schemas_planning import RecommendationCreate, ScheduleCreate
@@ -66,6 +66,7 @@ __all__ = [
     "DEFAULT_POLICY_DIR",
     "DEFAULT_SHIELDED",
     "PolicyCache",
+    "PolicyRef",
     "ResolvedPolicy",
     "compute_recommendation",
     "compute_schedule",
@@ -299,11 +300,35 @@ class PolicyCache:
         return loaded
 
 
-def _default_row(session: Session, settings: Settings, cache: PolicyCache) -> Policy:
-    """The default policy's row (one primary-key read once it is known; the caller keeps
-    the row, so that the session's weak identity map does not load it a second time)."""
+@dataclass(frozen=True)
+class PolicyRef:
+    """What a recommendation or schedule needs of a policy's row: its id, its artifact (the
+    stored path and SHA-256) and its registered evaluation (whether it is unsafe)."""
+
+    id: str
+    path: str
+    sha256: str
+    evaluation: Any
+
+
+#: The columns of :class:`PolicyRef` by primary key: a row's large JSON columns (its
+#: learner configuration, rewards, problem, training) are not read and decoded per request.
+_POLICY_REF = select(Policy.id, Policy.path, Policy.sha256, Policy.evaluation).where(
+    Policy.id == bindparam("ident")
+)
+
+
+def _policy_ref(session: Session, ident: str) -> PolicyRef | None:
+    """The :class:`PolicyRef` of the policy ``ident`` (one primary-key read), or ``None``."""
+    found = session.execute(_POLICY_REF, {"ident": ident}).one_or_none()
+    return None if found is None else PolicyRef(*found)
+
+
+def _default_row(session: Session, settings: Settings, cache: PolicyCache) -> PolicyRef:
+    """The default policy's row (one primary-key read once it is known: the row is looked
+    up in each request, so that one removed from the database is registered again)."""
     if cache.default_id is not None:
-        known = session.get(Policy, cache.default_id)
+        known = _policy_ref(session, cache.default_id)
         if known is not None:
             return known
     try:
@@ -317,13 +342,14 @@ def _default_row(session: Session, settings: Settings, cache: PolicyCache) -> Po
             "holds no policy.pt or simil.npz); give a policy id (GET /v1/policies), optimum or "
             "operator",
         )
+    ref = PolicyRef(row.id, row.path, row.sha256, row.evaluation)
     session.commit()
-    spec = _provenance(settings.resolve(row.path).parent).get("spec")
+    spec = _provenance(settings.resolve(ref.path).parent).get("spec")
     cache.default_shielded = (
         spec.startswith(SHIELD_PREFIX) if isinstance(spec, str) else (DEFAULT_SHIELDED)
     )
-    cache.default_id = row.id
-    return row
+    cache.default_id = ref.id
+    return ref
 
 
 def resolve_policy(
@@ -360,14 +386,14 @@ def resolve_policy(
         row = _default_row(session, settings, cache)
         shielded = cache.default_shielded
     else:
-        try:
-            row = crud.get_policy(session, text)
-        except NotFoundError:
+        found = _policy_ref(session, text)
+        if found is None:
             raise FieldError(
                 "policy",
                 f"policy {ref!r}: no such policy (GET /v1/policies lists them), and not one of "
                 f"{', '.join(BUILT_IN_POLICIES)}, mpc, shield:<id>",
-            ) from None
+            )
+        row = found
     if shield is not None:
         shielded = shield
     unsafe = evaluation_is_safe(row.evaluation) is False

@@ -7,11 +7,17 @@ before the body is read; with a key whose role is below the route's, 403.
 Sessions: :data:`SessionDep` is read-only (on SQLite a deferred transaction that never
 holds the write lock); a route that writes takes :data:`WriteSessionDep` and keeps its
 transaction short (computations run before it, or after a commit).
+
+Threads: the dependencies that only read the application's state or the request (the
+settings, the metrics, the caller's role) are coroutines, so FastAPI runs them on the
+event loop; a plain function would cost a hop to the thread pool and back each (FastAPI
+runs sync dependencies there). The sessions' generators stay functions: opening and
+closing a session may wait on the database, which must not block the loop.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Awaitable, Callable, Iterator
 from typing import Annotated
 
 from fastapi import Depends, HTTPException, Query, Request, status
@@ -47,13 +53,13 @@ _bearer = HTTPBearer(
 )
 
 
-def get_settings(request: Request) -> Settings:
+async def get_settings(request: Request) -> Settings:
     """The application's settings."""
     settings: Settings = request.app.state.settings
     return settings
 
 
-def get_metrics(request: Request) -> ServiceMetrics:
+async def get_metrics(request: Request) -> ServiceMetrics:
     """The application's metrics (counters to increment)."""
     metrics: ServiceMetrics = request.app.state.metrics
     return metrics
@@ -80,7 +86,7 @@ Offset = Annotated[int, Query(ge=0, le=2**31 - 1, description="items to skip")]
 _Credentials = Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
 
 
-def require(role: str) -> Callable[..., ApiKey]:
+def require(role: str) -> Callable[..., Awaitable[ApiKey]]:
     """A dependency that lets through callers whose key has ``role`` or a higher one.
 
     The key itself was checked (401) by :class:`app.api.auth.ApiKeyMiddleware`, which
@@ -88,7 +94,7 @@ def require(role: str) -> Callable[..., ApiKey]:
     the key into the OpenAPI document.
     """
 
-    def caller(request: Request, credentials: _Credentials) -> ApiKey:
+    async def caller(request: Request, credentials: _Credentials) -> ApiKey:
         key: ApiKey | None = getattr(request.state, "api_key", None)
         if key is None:  # the middleware lets no keyless request through to here
             raise HTTPException(
