@@ -278,12 +278,19 @@ def _conflict(request: Request, exc: Exception) -> JSONResponse:
     return JSONResponse({"detail": str(exc)}, status_code=409)
 
 
-def _start_up(sessions: sessionmaker[Session], settings: Settings, cache: PolicyCache) -> None:
-    """Empty the uploads' scratch folder (what an import killed mid-way left), register the
-    shipped default policy (:func:`app.plans.ensure_default_policy`) and load it, with the
-    pump model, before the first request; a database not migrated yet or a broken artifact
-    only leaves the default unloaded (said on stderr)."""
-    shutil.rmtree(settings.uploads_dir, ignore_errors=True)
+def _start_up(
+    sessions: sessionmaker[Session],
+    settings: Settings,
+    cache: PolicyCache,
+    clean_uploads: bool = True,
+) -> None:
+    """Empty the uploads' scratch folder (what an import killed mid-way left) unless
+    ``clean_uploads`` is false, register the shipped default policy
+    (:func:`app.plans.ensure_default_policy`) and load it, with the pump model, before the
+    first request; a database not migrated yet or a broken artifact only leaves the
+    default unloaded (said on stderr)."""
+    if clean_uploads:
+        shutil.rmtree(settings.uploads_dir, ignore_errors=True)
     try:
         with sessions() as session:
             warm_up(session, settings, cache)
@@ -293,11 +300,14 @@ def _start_up(sessions: sessionmaker[Session], settings: Settings, cache: Policy
         print(f"pumpsched: default policy not registered: {reason}", file=sys.stderr)
 
 
-def create_app(settings: Settings | None = None) -> FastAPI:
+def create_app(settings: Settings | None = None, *, clean_uploads: bool = True) -> FastAPI:
     """The application on ``settings`` (default: read from the environment).
 
     The database must be migrated already (``pumpsched db upgrade``, or
-    :func:`app.db.upgrade`); ``/healthz`` answers 503 otherwise.
+    :func:`app.db.upgrade`); ``/healthz`` answers 503 otherwise. ``clean_uploads`` false
+    leaves the uploads' scratch folder alone at start-up: one of several server processes
+    on a data dir (``serve --processes N``) would delete the uploads the others are
+    importing.
     """
     settings = settings if settings is not None else Settings()
     engine = make_engine(settings.database_url)
@@ -312,7 +322,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # Leave torch's threads alone: routes run in the server's thread pool, where a
         # batch-1 query takes ~0.3 ms; torch.set_num_threads(1) here (the main thread)
         # made those threads 3-4 times slower on a busy 2-core machine (measured).
-        _start_up(sessions, settings, cache)
+        _start_up(sessions, settings, cache, clean_uploads)
         yield
         engine.dispose()
 

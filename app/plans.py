@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import pandas as pd
-from sqlalchemy import bindparam, select
+from sqlalchemy import bindparam, select, text
 from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session
 
@@ -141,18 +141,28 @@ def _register_simil(
     return row
 
 
+#: The PostgreSQL advisory lock under which the default policy is looked up and registered.
+_REGISTER_LOCK = 0x70756D70_64656661  # "pumpdefa"
+
+
 def ensure_default_policy(session: Session, settings: Settings) -> Policy | None:
     """The policy row of the shipped default artifact, registered now if it is not yet.
 
     ``None`` when ``<data dir>/policies/default/`` holds no artifact. The provenance
     (``provenance.json``: ``name``, ``evaluation``, ``training``, and for SIMIL ``reward``,
     ``dataset_sha256`` …) fills the row. Raises :class:`InputError` for a broken artifact.
-    The caller commits.
+    The caller commits. On PostgreSQL the lookup and the registration hold an advisory lock
+    until the caller's transaction ends, so that server processes starting side by side
+    (``serve --processes N``, several ``serve``) register it once.
     """
     path = default_artifact(settings)
     if path is None:
         return None
     stored, digest = settings.stored_path(path), file_sha256(path)
+    bind = session.get_bind()
+    if bind.dialect.name == "postgresql":  # several server processes start side by side:
+        # one registers while the others wait here, then find its row
+        session.execute(text("SELECT pg_advisory_xact_lock(:key)"), {"key": _REGISTER_LOCK})
     row = session.scalar(
         select(Policy)
         .where(Policy.path == stored, Policy.sha256 == digest)

@@ -9,7 +9,10 @@ command line prints as one line with exit status 2.
 
 ``serve`` prints a new admin key (once, to stdout) when asked with ``--print-admin-key``
 or when the database holds no active key yet — on the first start, say. It runs
-``PUMPSCHED_WORKERS`` worker processes beside the API and replaces one that dies.
+``PUMPSCHED_WORKERS`` worker processes beside the API and replaces one that dies. With
+``--processes N`` (``PUMPSCHED_PROCESSES``) above 1 it serves the API from N processes on
+one port (:class:`ServerProcesses`: each its own interpreter, so that the API is no longer
+bound to one core by one interpreter lock), on PostgreSQL only.
 
 Importing this module loads neither SQLAlchemy nor pydantic nor the service (the command
 line builds its parser from it): the handlers import them.
@@ -18,12 +21,16 @@ line builds its parser from it): the handlers import them.
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import multiprocessing
 import os
+import shutil
 import signal
+import socket
 import sys
 import threading
+import time
 from collections.abc import Callable, Sequence
 from datetime import datetime
 from multiprocessing.process import BaseProcess
@@ -44,6 +51,7 @@ if TYPE_CHECKING:  # the CLI starts without the service's heavy imports
 
 __all__ = [
     "EmbeddedWorkers",
+    "ServerProcesses",
     "add_service_commands",
     "admin_key_for_serve",
     "prepare_database",
@@ -57,6 +65,8 @@ WATCH_SECONDS = 1.0
 #: Seconds after ``PUMPSCHED_SHUTDOWN_SECONDS`` that ``serve`` exits even with a request
 #: stuck in a thread.
 SHUTDOWN_GRACE_SECONDS = 5.0
+#: prctl(2)'s option that has the kernel signal a process when its parent dies.
+_PR_SET_PDEATHSIG = 1
 
 
 def settings_from_env(**overrides: object) -> Settings:
@@ -275,6 +285,114 @@ class EmbeddedWorkers:
                 process.join()
 
 
+def refuse_sqlite_processes(settings: Settings) -> None:
+    """:class:`InputError` for several server processes on SQLite (before any work)."""
+    if settings.processes > 1 and settings.database_url.startswith("sqlite"):
+        raise InputError(
+            f"--processes {settings.processes} (PUMPSCHED_PROCESSES) needs PostgreSQL "
+            "(PUMPSCHED_DATABASE_URL=postgresql://…); the database is SQLite "
+            f"({_safe_url(settings.database_url)}), which lets one process write at a time: "
+            "the processes' writes (schedules, uploads, job heartbeats) would queue behind "
+            "each other's; serve one process on SQLite, or several on PostgreSQL"
+        )
+
+
+def run_server_process(settings_data: dict[str, object], sock: socket.socket) -> None:
+    """Entry point of one of ``serve --processes N``'s server processes: the application on
+    the settings ``settings_data`` served on the listening socket ``sock`` (shared by all of
+    them) until SIGTERM or SIGINT, then shut down as ``serve`` does; on Linux it is sent
+    SIGTERM when ``serve`` dies."""
+    import uvicorn
+
+    from app.main import create_app
+    from app.settings import Settings
+
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+        except (OSError, AttributeError):  # no prctl: serve terminates it when it stops
+            pass
+    settings = Settings(**settings_data)  # type: ignore[arg-type]
+    signal.signal(signal.SIGTERM, _exit_on_signal)
+    signal.signal(signal.SIGINT, _exit_on_signal)
+    config = uvicorn.Config(
+        create_app(settings, clean_uploads=False),  # serve emptied it before the processes
+        log_level="info",
+        timeout_graceful_shutdown=settings.shutdown_seconds,
+    )
+    server = _DeadlineServer(
+        config, settings.shutdown_seconds + SHUTDOWN_GRACE_SECONDS, lambda: os._exit(0)
+    )
+    server.run(sockets=[sock])
+
+
+class ServerProcesses:
+    """The HTTP server processes of ``serve --processes N`` on one listening socket; one that
+    dies is replaced within a second.
+
+    Each is started fresh (``spawn``: nothing of this process is inherited but the socket),
+    runs the whole application (its own policy cache, metrics and rate limits) and takes
+    connections from the shared socket as the kernel hands them out.
+    """
+
+    def __init__(self, settings: Settings, sock: socket.socket) -> None:
+        self.settings = settings
+        self.sock = sock
+        self.processes: list[BaseProcess] = []
+        self._context = multiprocessing.get_context("spawn")
+        self._stopping = threading.Event()
+        self._watcher = threading.Thread(target=self._watch, name="server-watcher", daemon=True)
+
+    def _spawn(self, number: int) -> BaseProcess:
+        process = self._context.Process(
+            target=run_server_process,
+            args=(self.settings.model_dump(mode="json"), self.sock),
+            name=f"pumpsched-server-{number}",
+        )
+        process.start()
+        return process
+
+    def start(self) -> None:
+        """Start ``settings.processes`` processes and the watcher that replaces dead ones."""
+        self.processes = [self._spawn(number) for number in range(self.settings.processes)]
+        self._watcher.start()
+
+    def _watch(self) -> None:
+        while not self._stopping.wait(WATCH_SECONDS):
+            for number, process in enumerate(self.processes):
+                if not process.is_alive() and not self._stopping.is_set():
+                    process.join()
+                    print(
+                        f"pumpsched: server process {process.pid} ended (exit code "
+                        f"{process.exitcode}); starting another",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+                    self.processes[number] = self._spawn(number)
+
+    def wait(self) -> None:
+        """Block until :meth:`stop` (or a signal that ends this process)."""
+        while not self._stopping.wait(WATCH_SECONDS):
+            pass
+
+    def stop(self) -> None:
+        """SIGTERM each process (it finishes its requests, as ``serve`` does), and kill the
+        ones still running after ``shutdown_seconds`` and the grace."""
+        self._stopping.set()
+        if self._watcher.is_alive():
+            self._watcher.join()
+        for process in self.processes:
+            if process.is_alive():
+                process.terminate()
+        deadline = time.monotonic() + self.settings.shutdown_seconds + 2 * SHUTDOWN_GRACE_SECONDS
+        for process in self.processes:
+            process.join(max(0.0, deadline - time.monotonic()))
+            if process.is_alive():
+                process.kill()
+                process.join()
+
+
 def admin_key_for_serve(session: Session, asked: bool, secret: bytes) -> tuple[ApiKey, str] | None:
     """A new admin key (row, key) when ``asked`` or when no active key exists yet."""
     from app import crud
@@ -319,10 +437,11 @@ class _DeadlineServer:
                 self._timer.daemon = True
                 self._timer.start()
 
-    def run(self) -> None:
-        """Serve until told to stop; the deadline is disarmed once the server returned."""
+    def run(self, sockets: list[socket.socket] | None = None) -> None:
+        """Serve (on ``sockets`` if given, else on the configured host and port) until told
+        to stop; the deadline is disarmed once the server returned."""
         try:
-            self.server.run()
+            self.server.run(sockets=sockets)
         finally:
             with self._lock:
                 if self._timer is not None:
@@ -336,13 +455,19 @@ def _serve(args: argparse.Namespace) -> None:
     from app.db import make_sessionmaker
     from app.main import create_app
 
-    settings = settings_from_env(host=args.host, port=args.port, workers=args.workers)
+    settings = settings_from_env(
+        host=args.host, port=args.port, workers=args.workers, processes=args.processes
+    )
+    refuse_sqlite_processes(settings)
     engine = prepare_database(settings)
     with make_sessionmaker(engine).begin() as session:
         created = admin_key_for_serve(session, args.print_admin_key, settings.api_key_secret())
     engine.dispose()
     if created is not None:
         print(f"admin API key {created[0].id} (shown only now): {created[1]}", flush=True)
+    if settings.processes > 1:
+        _serve_processes(settings)
+        return
     application = create_app(settings)
     # uvicorn shuts down gracefully on SIGTERM/SIGINT, then raises the signal again under
     # the handlers it found: these end the command through the `finally` below, which
@@ -385,6 +510,36 @@ def _serve(args: argparse.Namespace) -> None:
         workers.stop()
 
 
+def _serve_processes(settings: Settings) -> None:
+    """``serve`` with ``settings.processes`` server processes on one socket, and the
+    embedded workers; until SIGTERM or SIGINT."""
+    import uvicorn
+
+    sock = uvicorn.Config(
+        "app.main:create_app", host=settings.host, port=settings.port
+    ).bind_socket()
+    shutil.rmtree(settings.uploads_dir, ignore_errors=True)  # what a killed import left
+    signal.signal(signal.SIGTERM, _exit_on_signal)
+    signal.signal(signal.SIGINT, _exit_on_signal)
+    servers = ServerProcesses(settings, sock)
+    workers = EmbeddedWorkers(settings)
+    try:
+        servers.start()
+        workers.start()
+        print(
+            f"pumpsched: serving http://{settings.host}:{settings.port} (docs /docs) with "
+            f"{settings.processes} server processes and {settings.workers} worker "
+            f"process(es), database {_safe_url(settings.database_url)}",
+            file=sys.stderr,
+            flush=True,
+        )
+        servers.wait()
+    finally:
+        servers.stop()
+        workers.stop()
+        sock.close()
+
+
 def _worker(args: argparse.Namespace) -> None:
     from app.worker import Worker, install_stop_signals
 
@@ -423,6 +578,12 @@ def add_service_commands(commands: argparse._SubParsersAction[argparse.ArgumentP
     serve.add_argument("--port", type=int, metavar="N", help="port (default 8000)")
     serve.add_argument(
         "--workers", type=int, metavar="N", help="embedded worker processes (default 1; 0: none)"
+    )
+    serve.add_argument(
+        "--processes",
+        type=int,
+        metavar="N",
+        help="HTTP server processes on the one port (default 1; more than 1 needs PostgreSQL)",
     )
     serve.add_argument(
         "--print-admin-key", action="store_true", help="create and print a new admin API key"

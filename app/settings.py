@@ -97,6 +97,13 @@ class Settings(BaseSettings):
         description="a request body that stalls this long (s) between two parts gets a 408",
     )
     workers: int = Field(default=1, ge=0, le=64, description="worker processes `serve` embeds")
+    processes: int = Field(
+        default=1,
+        ge=1,
+        le=64,
+        description="HTTP server processes `serve` runs on its one port (more than 1 needs "
+        "PostgreSQL)",
+    )
     heartbeat_seconds: float = Field(
         default=1.0, gt=0, le=60, description="s between a running job's progress writes"
     )
