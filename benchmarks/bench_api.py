@@ -31,6 +31,11 @@ answers before it did):
   versions measured on a loaded machine: ``--root DIR`` serves the source tree ``DIR``
   (e.g. an older commit's ``git archive``) instead of this repository.
 
+``--database-url postgresql://…`` runs the server on a PostgreSQL server (in a schema of
+its own, dropped at the end) instead of a SQLite file; ``--processes N`` (PostgreSQL only)
+starts it as ``serve --processes N``: N server processes on one port, whose CPU time is
+counted together.
+
 The server runs one embedded worker (``PUMPSCHED_WORKERS=1``, idle until the training case)
 and no rate limit for the benchmark's keys (``PUMPSCHED_RATE_LIMITS=operate:0,admin:0``).
 Latency is measured from the scheduled send time to the end of the answer (so a server
@@ -40,7 +45,8 @@ shipped ``data/policies/default/`` if the repository has one, else an untrained 
 here (inference costs the same). One JSON object is printed.
 
 Run: ``.venv/bin/python benchmarks/bench_api.py [--rate 50] [--seconds 20] [--clients 16]
-[--concurrent-seconds 30] [--servers 1] [--only-concurrent] [--cpu-requests 500] [--root DIR]``.
+[--concurrent-seconds 30] [--servers 1] [--processes 1] [--database-url URL]
+[--only-concurrent] [--cpu-requests 500] [--root DIR]``.
 """
 
 from __future__ import annotations
@@ -60,7 +66,9 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -150,6 +158,48 @@ def process_cpu_seconds(pids: list[int]) -> float | None:
             return None
         total += (int(fields[11]) + int(fields[12])) / ticks  # utime, stime
     return total
+
+
+def server_pids(pid: int) -> list[int]:
+    """``serve``'s process ``pid`` and its server processes (``--processes N``: its children
+    started by multiprocessing's spawn), not its job workers (children of its fork server)."""
+    pids = [pid]
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            parent = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            command = (entry / "cmdline").read_bytes()
+        except (OSError, IndexError, ValueError):
+            continue
+        if parent == pid and b"spawn_main" in command:
+            pids.append(int(entry.name))
+    return pids
+
+
+@contextmanager
+def database(url: str | None, folder: Path) -> Iterator[str]:
+    """The server's database URL: a SQLite file in ``folder``, or a new schema of the
+    PostgreSQL server ``url`` (dropped afterwards)."""
+    if url is None:
+        yield f"sqlite:///{folder / 'bench.db'}"
+        return
+    from sqlalchemy import create_engine, make_url, text
+
+    from app.settings import normalise_database_url
+
+    base = normalise_database_url(url)
+    schema = f"pumpsched_bench_{secrets.token_hex(4)}"
+    admin = create_engine(base)
+    with admin.begin() as connection:
+        connection.execute(text(f'CREATE SCHEMA "{schema}"'))
+    scoped = make_url(base).update_query_dict({"options": f"-csearch_path={schema}"})
+    try:
+        yield scoped.render_as_string(hide_password=False)
+    finally:
+        with admin.begin() as connection:
+            connection.execute(text(f'DROP SCHEMA "{schema}" CASCADE'))
+        admin.dispose()
 
 
 def cpu_ms_per_request(before: float | None, after: float | None, requests: int) -> float | None:
@@ -361,17 +411,17 @@ def start_training(admin: Client, steps: int) -> tuple[str, dict[str, Any]]:
     }
 
 
-def sequential_cpu(client: Client, pid: int, count: int) -> dict[str, Any]:
+def sequential_cpu(client: Client, pids: list[int], count: int) -> dict[str, Any]:
     """``count`` recommendations one after the other (one client, no concurrency): the
     server's CPU time per request and the latency."""
     bodies = recommendation_bodies(count, seed=3)
     latencies, statuses = [], {}
-    before = process_cpu_seconds([pid])
+    before = process_cpu_seconds(pids)
     for body in bodies:
         status, seconds, _ = client.request("POST", "/v1/recommendations", body)
         statuses[str(status)] = statuses.get(str(status), 0) + 1
         latencies.append(seconds)
-    after = process_cpu_seconds([pid])
+    after = process_cpu_seconds(pids)
     return {
         "requests": count,
         "statuses": statuses,
@@ -492,6 +542,16 @@ def main() -> None:
         help="the source tree to serve (default: this repository)",
     )
     parser.add_argument(
+        "--database-url",
+        help="a PostgreSQL server to run on, in a schema of its own (default: a SQLite file)",
+    )
+    parser.add_argument(
+        "--processes",
+        type=int,
+        default=1,
+        help="serve --processes N: server processes on the one port (1; PostgreSQL only)",
+    )
+    parser.add_argument(
         "--servers",
         type=int,
         default=1,
@@ -499,9 +559,29 @@ def main() -> None:
         "on the same database and data dir, the clients spread over them)",
     )
     args = parser.parse_args()
-    root = args.root.resolve()
-
+    if args.processes > 1 and not (args.database_url or "").startswith("postgres"):
+        parser.error("--processes above 1 needs --database-url postgresql://…")
     tmp = Path(tempfile.mkdtemp(prefix="pumpsched-bench-api-"))
+    try:
+        with database(args.database_url, tmp) as url:
+            output = run(args, tmp, url)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    print(json.dumps(output, indent=2))
+
+
+def wait_processes(log: Path, count: int, timeout: float) -> None:
+    """Wait until ``count`` server processes logged their start-up's end."""
+    deadline = time.perf_counter() + timeout
+    while log.read_text(errors="replace").count("Application startup complete") < count:
+        if time.perf_counter() > deadline:
+            raise SystemExit(f"{count} server processes not up within {timeout} s")
+        time.sleep(0.2)
+
+
+def run(args: argparse.Namespace, tmp: Path, database_url: str) -> dict[str, Any]:
+    """Start the server(s) on ``database_url`` and measure; the figures."""
+    root = args.root.resolve()
     source = make_default(tmp / "data" / "policies" / "default", args.policy)
     key = "bench-" + secrets.token_hex(16)
     admin_key = "bench-admin-" + secrets.token_hex(16)
@@ -509,7 +589,8 @@ def main() -> None:
     env = {
         **os.environ,
         "PUMPSCHED_DATA_DIR": str(tmp / "data"),
-        "PUMPSCHED_DATABASE_URL": f"sqlite:///{tmp / 'bench.db'}",
+        "PUMPSCHED_DATABASE_URL": database_url,
+        "PUMPSCHED_PROCESSES": str(args.processes),
         "PUMPSCHED_API_KEYS": f"operate:{key},admin:{admin_key}",
         "PUMPSCHED_RATE_LIMITS": "operate:0,admin:0",  # the benchmark measures the service
         "PUMPSCHED_WORKERS": "1",  # idle until the concurrent case's training run
@@ -531,9 +612,13 @@ def main() -> None:
         },
         "default_policy": source,
         "source_tree": str(root),
+        "database": database_url.split(":", 1)[0],
+        "server_processes": args.processes,
     }
     try:
         output["startup_s"] = round(wait_healthy(client, process, 120.0), 2)
+        wait_processes(tmp / "serve.log", args.processes, 120.0)
+        pids = server_pids(process.pid)
         first = recommendation_bodies(1, seed=99)[0]
         status, seconds, payload = client.request("POST", "/v1/recommendations", first)
         if status != 200:
@@ -544,7 +629,7 @@ def main() -> None:
             client.request("POST", "/v1/recommendations", body)
             client.request("GET", "/healthz")
         if args.cpu_requests > 0:
-            output["cpu_per_request"] = sequential_cpu(client, process.pid, args.cpu_requests)
+            output["cpu_per_request"] = sequential_cpu(client, pids, args.cpu_requests)
         if not args.only_concurrent:
             output.update(open_loop_cases(client, args))
         servers = [client]
@@ -552,7 +637,10 @@ def main() -> None:
         for i in range(1, 1 + extra_servers):  # more server processes, no job worker
             other = free_port()
             logs.append((tmp / f"serve-{i}.log").open("wb"))
-            extra = {**env, "PUMPSCHED_WORKERS": "0", "PUMPSCHED_PORT": str(other)}
+            extra = {
+                **env, "PUMPSCHED_WORKERS": "0", "PUMPSCHED_PORT": str(other),
+                "PUMPSCHED_PROCESSES": "1",
+            }  # fmt: skip
             processes.append(
                 subprocess.Popen(
                     [sys.executable, "-m", "app.service_cli", "serve"],
@@ -564,11 +652,11 @@ def main() -> None:
             )
             servers.append(Client(other, key))
             wait_healthy(servers[-1], processes[-1], 120.0)
+            pids.append(processes[-1].pid)
         if args.concurrent_seconds > 0:
             output["concurrent"] = concurrent_cases(
-                servers, admin, args.clients, args.concurrent_seconds, args.training_steps,
-                [running.pid for running in processes],
-            )  # fmt: skip
+                servers, admin, args.clients, args.concurrent_seconds, args.training_steps, pids
+            )
     finally:
         for running in processes:
             running.send_signal(signal.SIGTERM)
@@ -583,8 +671,7 @@ def main() -> None:
         output["machine"]["load_average_1m_end"] = round(os.getloadavg()[0], 2)
         if process.returncode not in (0, -signal.SIGTERM):
             output["serve_log_tail"] = (tmp / "serve.log").read_text()[-2000:]
-        shutil.rmtree(tmp, ignore_errors=True)
-    print(json.dumps(output, indent=2))
+    return output
 
 
 if __name__ == "__main__":
