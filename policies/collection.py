@@ -15,6 +15,12 @@ split, for the value check on evaluation days):
 ``simil``
     the SIMIL k-NN imitation of the demonstrations (:class:`~policies.simil.SimilPolicy`)
     played on every training day at the decision interval (SIMIL's collection);
+``fill``
+    the operator emulation ε-perturbed as in ``perturbed`` (``fill_copies`` plays), each
+    day with one *fill* (:class:`DecisionBehaviour`): from a random decision a pump is kept
+    on until the level reaches a target drawn in ``fill_levels_m`` (8.5–10 m): the top of
+    the tank with a pump running, which the operators' days and the other sets hardly
+    visit (above 9.5 m: none), and where a value learned without it is extrapolated;
 ``learned``
     a learned decision policy (``policy``, an artifact) played on every training day,
     ``copies`` times, ε-perturbed like the operators: data where that policy goes, for
@@ -76,7 +82,7 @@ __all__ = [
 ]
 
 #: The sets :func:`build_decision_sets` can make, in order.
-SETS: tuple[str, ...] = ("operators", "perturbed", "simil", "learned")
+SETS: tuple[str, ...] = ("operators", "perturbed", "simil", "fill", "learned")
 #: The sets made unless told otherwise (``learned`` needs a policy to play).
 DEFAULT_SETS: tuple[str, ...] = ("operators", "perturbed", "simil")
 
@@ -113,6 +119,14 @@ class DecisionBehaviour:
     probability ``epsilon`` where no perturbation holds, replaced by a random action the
     start mask allows, held for a uniform 1 … ``max_hold`` decisions. Between decisions
     the action of the last decision is held.
+
+    With ``fill_levels_m`` = (low, high) every day also has one *fill*: from a decision
+    drawn uniformly among the day's first ``fill_window`` (all by default), the running
+    pump (or, if none runs, a random pump the start mask allows) is held at every decision
+    until the tank's level reaches a target drawn uniformly in [low, high] m (or for
+    ``max_fill`` decisions), then the behaviour goes on as before. The days then visit
+    the top of the tank with a pump running, and what follows keeping it on there (the
+    band, the overflow) or stopping it.
     """
 
     def __init__(
@@ -123,11 +137,24 @@ class DecisionBehaviour:
         epsilon: float = 0.0,
         max_hold: int = 4,
         seed: int = 0,
+        fill_levels_m: tuple[float, float] | None = None,
+        max_fill: int = 32,
+        fill_window: int | None = None,
     ) -> None:
         if not 0.0 <= epsilon <= 1.0:
             raise InputError(f"--epsilon {epsilon!r}: it must lie in [0, 1]")
         if max_hold < 1:
             raise InputError(f"max_hold {max_hold!r}: give at least one decision")
+        if fill_levels_m is not None and not fill_levels_m[0] <= fill_levels_m[1]:
+            raise InputError(f"fill levels {fill_levels_m!r}: give (low, high) with low <= high")
+        self.fill_levels_m = fill_levels_m
+        self.max_fill = int(max_fill)
+        self.fill_window = int(fill_window or decision.decisions_per_day)
+        if not 1 <= self.fill_window <= decision.decisions_per_day:
+            raise InputError(
+                f"--fill-window {self.fill_window}: give 1 to {decision.decisions_per_day} "
+                "(the decisions of a day)"
+            )
         self.policy = policy
         self.decision = decision
         self.view = MinuteView(problem)
@@ -148,6 +175,14 @@ class DecisionBehaviour:
         self._hold_left = np.zeros(batch, dtype=np.int64)
         self._started = False
         self.perturbations = np.zeros(batch, dtype=np.int64)
+        # the fill of each day: its first decision, its target level (m), decisions left;
+        # -1: not started, 0: over (or none)
+        self._fill_at = self.rng.integers(0, self.fill_window, batch)
+        low, high = self.fill_levels_m or (0.0, 0.0)
+        self._fill_target = self.rng.uniform(low, high, batch)
+        self._fill_left = np.full(batch, -1 if self.fill_levels_m else 0, dtype=np.int64)
+        self._decision_index = np.zeros(batch, dtype=np.int64)
+        self.fills = np.zeros(batch, dtype=np.int64)
 
     def __call__(self, obs: NDArray[np.float32]) -> NDArray[np.int64]:
         proposed = np.asarray(self.policy(obs), dtype=np.int64).reshape(-1)
@@ -168,7 +203,36 @@ class DecisionBehaviour:
                 self._held[b] = int(self.rng.choice(options))
                 self._hold_left[b] = int(self.rng.integers(0, self.max_hold))
                 self.perturbations[b] += 1
+            if self.fill_levels_m is not None:
+                self._fill(obs, rows, mask)
+            self._decision_index[rows] += 1
         return self._held.copy()
+
+    def _fill(
+        self, obs: NDArray[np.float32], rows: NDArray[np.int64], mask: NDArray[np.bool_]
+    ) -> None:
+        """Start, hold or end the day's fill of the episodes ``rows`` that decide now."""
+        level = self.view.decode(obs, "tank_level")
+        running = np.rint(self.view.decode(obs, "previous_action")).astype(np.int64)
+        for i, b in enumerate(rows):
+            if self._fill_left[b] < 0 and self._decision_index[b] >= self._fill_at[b]:
+                pumps = np.flatnonzero(mask[i, 1:]) + 1
+                if running[b] > 0:
+                    self._held[b] = running[b]
+                elif len(pumps):
+                    self._held[b] = int(self.rng.choice(pumps))
+                else:  # every pump has started today: no fill
+                    self._fill_left[b] = 0
+                    continue
+                self._fill_left[b] = self.max_fill
+                self._hold_left[b] = 0
+                self.fills[b] += 1
+            elif self._fill_left[b] > 0:
+                if level[b] >= self._fill_target[b] or running[b] == 0:
+                    self._fill_left[b] = 0  # reached (or the pump is gone): the behaviour's
+                    continue
+                self._held[b] = running[b]
+                self._fill_left[b] -= 1
 
 
 def play_days(
@@ -262,6 +326,12 @@ class CollectionConfig:
         SIMIL demonstrations every this many minutes (10).
     policy
         The decision policy artifact the ``learned`` set plays.
+    fill_copies
+        Plays of every training day in the ``fill`` set (4).
+    fill_levels_m
+        The range (m) of the fill's target level (8.5, 10.0).
+    fill_window
+        A fill starts at one of the day's first this many decisions (96: any).
     """
 
     sets: tuple[str, ...] = DEFAULT_SETS
@@ -272,9 +342,18 @@ class CollectionConfig:
     k: int = 5
     subsample_minutes: int = 10
     policy: str | None = None
+    fill_copies: int = 4
+    fill_levels_m: tuple[float, float] = (8.5, 10.0)
+    fill_window: int = 96
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "sets", tuple(self.sets))
+        object.__setattr__(self, "fill_levels_m", tuple(float(v) for v in self.fill_levels_m))
+        low, high = (*self.fill_levels_m, np.nan, np.nan)[:2]
+        if len(self.fill_levels_m) != 2 or not (np.isfinite(low) and low <= high):
+            raise InputError(
+                f"fill levels {self.fill_levels_m!r}: give (low, high) in m with low <= high"
+            )
         if ("learned" in self.sets) != (self.policy is not None):
             raise InputError(
                 "--sets learned plays a learned policy: give it with --policy FILE (and "
@@ -291,7 +370,7 @@ class CollectionConfig:
             raise InputError(f"--copies {self.copies!r}: give a positive integer")
         if not 0.0 <= self.epsilon <= 1.0:
             raise InputError(f"--epsilon {self.epsilon!r}: it must lie in [0, 1]")
-        for name in ("max_hold", "k", "subsample_minutes"):
+        for name in ("max_hold", "k", "subsample_minutes", "fill_copies", "fill_window"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise InputError(f"--{name.replace('_', '-')} {value!r}: give a positive integer")
@@ -331,6 +410,7 @@ _RUN_ARRAYS = (
 _SET_FIELDS = {
     "perturbed": ("copies", "epsilon", "max_hold", "seed"),
     "simil": ("k", "subsample_minutes"),
+    "fill": ("fill_copies", "fill_levels_m", "fill_window", "epsilon", "max_hold", "seed"),
     "learned": ("copies", "epsilon", "max_hold", "seed"),
 }
 
@@ -497,12 +577,15 @@ def _play_set(
             raise InputError(f"--policy {config.policy}: not a policy of the decision problem")
         agent = loaded
     plays = []
-    for copy in range(config.copies):
-        seed = config.seed * 1000 + copy + (500 if agent is not None else 0)
+    fill = name == "fill"
+    offset = 500 if agent is not None else 700 if fill else 0  # each set its own seeds
+    for copy in range(config.fill_copies if fill else config.copies):
+        seed = config.seed * 1000 + copy + offset
         inner: Policy = agent.fresh() if agent is not None else OperatorPolicy(seed=seed)
         behaviour = DecisionBehaviour(
             inner, decision, problem, epsilon=config.epsilon, max_hold=config.max_hold,
-            seed=seed,
+            seed=seed, fill_levels_m=config.fill_levels_m if fill else None,
+            fill_window=config.fill_window,
         )  # fmt: skip
         played, _ = play_days(
             behaviour, dataset, train_days, env_config, report(f"{name} {copy + 1}")

@@ -121,6 +121,32 @@ def test_a_perturbed_operator_plays_on_the_decision_grid(generated):
     np.testing.assert_allclose(runs.level_m[:, 1:], runs.level_end_m[:, :-1])
 
 
+def test_a_fill_keeps_a_pump_on_until_the_target_level(generated):
+    config = DecisionConfig()
+    behaviour = DecisionBehaviour(
+        OperatorPolicy(seed=3), config, seed=3, fill_levels_m=(7.0, 7.0), max_fill=60
+    )
+    runs, _ = play_days(behaviour, generated, [0, 1, 2], EnvConfig(split="train"))
+    assert behaviour.fills.tolist() == [1, 1, 1]
+    filled = []
+    for day in range(3):
+        start = int(behaviour._fill_at[day]) * 15  # the fill's first decision minute
+        pump = runs.action[day, start]
+        assert pump > 0
+        # held at every decision until a decision minute finds the level at 7 m
+        minutes = np.arange(start, 1440, 15)
+        reached = minutes[runs.level_m[day, minutes] >= 7.0]
+        # held until then, or for max_fill decisions, or to the day's end
+        end = int(reached[0]) if len(reached) else min(1440, start + 60 * 15)
+        assert (runs.action[day, start:end] == pump).all()
+        filled.append(len(reached) > 0)
+    assert any(filled), "a held pump fills the tank to the target"
+    with pytest.raises(InputError, match=r"fill levels \(9.0, 8.0\)"):
+        CollectionConfig(fill_levels_m=(9.0, 8.0))
+    with pytest.raises(InputError, match=r"--fill-window 97: give 1 to 96"):
+        DecisionBehaviour(OperatorPolicy(), config, fill_levels_m=(9.0, 9.5), fill_window=97)
+
+
 @pytest.fixture(scope="module")
 def objective_set(generated, tmp_path_factory):
     """The session's four weeks (the last seven the evaluation split) with its decision sets:
@@ -136,6 +162,19 @@ def objective_set(generated, tmp_path_factory):
     )
     save_decision_sets(path, transitions, eta, collection)
     return path
+
+
+def test_the_fill_set_plays_each_training_day_and_is_kept_for_another_reward(objective_set):
+    dataset = read_dataset(objective_set)
+    collection = CollectionConfig(sets=("operators", "fill"), fill_copies=1, fill_window=8)
+    t, eta = build_decision_sets(dataset, DecisionConfig(), objective_config(), collection)
+    assert t.source_rows() == {"operators": 28 * 96, "fill": 21 * 96} and len(eta) == len(t)
+    plays = objective_set / "decision-plays-fill.npz"
+    stamp = plays.stat().st_mtime_ns
+    band = objective_config(high_margin_m=1.5)  # another reward: the same played days
+    again, _ = build_decision_sets(dataset, DecisionConfig(), band, collection)
+    assert plays.stat().st_mtime_ns == stamp and len(again) == len(t)
+    assert (again.reward <= t.reward + 1e-6).all() and (again.reward < t.reward).any()
 
 
 def test_the_sets_return_minus_the_corrected_energy(objective_set):
@@ -379,6 +418,12 @@ def test_data_transitions_refuses_bad_options_before_any_work(objective_set, cap
     assert main(["data", "transitions", str(objective_set), "--reward", "pi1",
                  "--band", "3.3,8.5"]) == 2  # fmt: skip
     assert "--band is for the objective rewards" in capsys.readouterr().err
+    assert main(["data", "transitions", str(objective_set), "--reward", "energy",
+                 "--sets", "operators,fill", "--fill-levels", "9"]) == 2  # fmt: skip
+    assert "--fill-levels '9': give two levels in metres" in capsys.readouterr().err
+    assert main(["data", "transitions", str(objective_set), "--reward", "energy",
+                 "--sets", "operators,fill", "--fill-copies", "0"]) == 2  # fmt: skip
+    assert "--fill-copies 0: give a positive integer" in capsys.readouterr().err
 
 
 def test_train_prints_the_served_candidate_and_refuses_bad_selection_options(

@@ -119,19 +119,25 @@ def _data_import(args: argparse.Namespace) -> None:
         print(line)
 
 
-def _band(spec: str | None, plant: PlantLayout) -> dict[str, float]:
-    """``--band LOW,HIGH`` (m) as the objective reward's margins (none: its defaults)."""
-    if spec is None:
-        return {}
-    from simulator.objective import ObjectiveConfig
-
+def _levels(spec: str, option: str) -> tuple[float, float]:
+    """``LOW,HIGH`` (m) of ``option``; an error names anything else."""
     parts = spec.split(",")
     try:
         low, high = (float(p) for p in parts) if len(parts) == 2 else (None, None)
     except ValueError:
         low = high = None
     if low is None or high is None:
-        raise InputError(f"--band {spec!r}: give two levels in metres, LOW,HIGH (e.g. 3.3,8.5)")
+        raise InputError(f"{option} {spec!r}: give two levels in metres, LOW,HIGH (e.g. 3.3,8.5)")
+    return low, high
+
+
+def _band(spec: str | None, plant: PlantLayout) -> dict[str, float]:
+    """``--band LOW,HIGH`` (m) as the objective reward's margins (none: its defaults)."""
+    if spec is None:
+        return {}
+    from simulator.objective import ObjectiveConfig
+
+    low, high = _levels(spec, "--band")
     return ObjectiveConfig.band_margins(low, high, plant.tank_max_level_m)
 
 
@@ -149,9 +155,12 @@ def _objective_transitions(args: argparse.Namespace, dataset: Dataset, plant: Pl
     from simulator.files import json_safe
 
     decision = DecisionConfig(decision_minutes=args.decision_minutes).for_layout(plant)
+    fill: dict[str, Any] = {"fill_copies": args.fill_copies, "fill_window": args.fill_window}
+    if args.fill_levels is not None:
+        fill["fill_levels_m"] = _levels(args.fill_levels, "--fill-levels")
     collection = CollectionConfig(
         sets=tuple(s.strip() for s in args.sets.split(",") if s.strip()),
-        copies=args.copies, epsilon=args.epsilon, seed=args.seed, policy=args.policy,
+        copies=args.copies, epsilon=args.epsilon, seed=args.seed, policy=args.policy, **fill,
     )  # fmt: skip
     band: dict[str, Any] = _band(args.band, plant)  # the margins, typed for the overrides
     objective = objective_config(args.reward, tariff(args.tariff), **band)
@@ -206,7 +215,7 @@ def _data_transitions(args: argparse.Namespace) -> None:
         return
     for name, default in (
         ("decision_minutes", 15), ("copies", 8), ("epsilon", 0.2), ("policy", None),
-        ("band", None),
+        ("band", None), ("fill_copies", 4), ("fill_window", 96), ("fill_levels", None),
     ):  # fmt: skip
         if getattr(args, name) != default:
             raise InputError(
@@ -398,8 +407,8 @@ def register(commands: Commands) -> None:
     )  # fmt: skip
     trans.add_argument(
         "--sets", default="operators,perturbed,simil", metavar="LIST",
-        help="objective rewards: which sets (default operators,perturbed,simil; learned with "
-        "--policy)",
+        help="objective rewards: which sets (default operators,perturbed,simil; also fill, "
+        "and learned with --policy)",
     )  # fmt: skip
     trans.add_argument(
         "--policy", metavar="FILE",
@@ -416,6 +425,21 @@ def register(commands: Commands) -> None:
     trans.add_argument(
         "--seed", type=int, default=0, metavar="S", help="objective rewards: seed of the plays"
     )
+    trans.add_argument(
+        "--fill-copies", type=int, default=4, metavar="K",
+        help="objective rewards: plays of every training day in the 'fill' set, where one "
+        "pump a day is kept on until the tank reaches a random level of --fill-levels "
+        "(default 4)",
+    )  # fmt: skip
+    trans.add_argument(
+        "--fill-window", type=int, default=96, metavar="N",
+        help="objective rewards: a fill starts at one of the day's first N decisions "
+        "(default 96: any)",
+    )  # fmt: skip
+    trans.add_argument(
+        "--fill-levels", metavar="LOW,HIGH",
+        help="objective rewards: the range of a fill's target level in m (default 8.5,10)",
+    )  # fmt: skip
     trans.add_argument(
         "--band", metavar="LOW,HIGH",
         help="objective rewards: the levels (m) outside which every minute is penalised "
