@@ -453,7 +453,6 @@ def _serve(args: argparse.Namespace) -> None:
     import uvicorn
 
     from app.db import make_sessionmaker
-    from app.main import create_app
 
     settings = settings_from_env(
         host=args.host, port=args.port, workers=args.workers, processes=args.processes
@@ -465,9 +464,11 @@ def _serve(args: argparse.Namespace) -> None:
     engine.dispose()
     if created is not None:
         print(f"admin API key {created[0].id} (shown only now): {created[1]}", flush=True)
-    if settings.processes > 1:
+    if settings.processes > 1:  # this process only supervises: no application, no torch
         _serve_processes(settings)
         return
+    from app.main import create_app
+
     application = create_app(settings)
     # uvicorn shuts down gracefully on SIGTERM/SIGINT, then raises the signal again under
     # the handlers it found: these end the command through the `finally` below, which
