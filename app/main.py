@@ -347,9 +347,9 @@ def create_app(settings: Settings | None = None, *, clean_uploads: bool = True) 
     app.state.metrics = metrics
     app.state.head_revision = head_revision()
     app.state.policy_cache = cache
+    app.include_router(api_router)  # first: the router tries the routes in this order
     app.include_router(health.router)
     app.include_router(dashboard_router)  # the operator page at / (app/dashboard/)
-    app.include_router(api_router)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(FieldError, _field_error)
     app.add_exception_handler(InputError, _input_error)
