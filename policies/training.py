@@ -164,7 +164,11 @@ OBJECTIVE_DEFAULTS: dict[str, Any] = {
     "bcq_threshold": 0.05,
     "select_every": 10_000,
     "select_days": 365,
+    "fill_from": 8.5,
 }
+#: The split code of rows that are only successors (never sampled): the ``fill`` set's
+#: decisions below ``fill_from``.
+SUCCESSOR_ONLY = -1
 #: The fields of :class:`TrainConfig` that override the learner's configuration.
 _LEARNER_FIELDS = (
     "learning_rate",
@@ -255,6 +259,11 @@ class TrainConfig:
         quality missed, then least corrected energy is the run's policy
         (:func:`selection_score`). 0 (either): the last update's policy. None:
         :data:`OBJECTIVE_DEFAULTS`. The evaluation year is never played.
+    fill_from
+        Objective rewards: of the ``fill`` set (:mod:`policies.collection`) only the
+        decisions whose state's level is at least this (m) are learned from; the others
+        are kept as successors, so that the set adds the top of the tank and not its
+        whole days (None: 8.5, the fill's lowest target; 0: every decision).
     """
 
     algo: str = "rem"
@@ -286,6 +295,7 @@ class TrainConfig:
     cql_alpha: float | None = None
     select_every: int | None = None
     select_days: int | None = None
+    fill_from: float | None = None
 
     def __post_init__(self) -> None:
         for name, value, choices in (
@@ -325,7 +335,7 @@ class TrainConfig:
                     f"({self.reward}) decide every minute; the objective rewards "
                     "(energy, cost) take an interval"
                 )
-            for name in ("n_step", "sets", "select_every", "select_days"):
+            for name in ("n_step", "sets", "select_every", "select_days", "fill_from"):
                 if getattr(self, name):
                     raise InputError(
                         f"--{name.replace('_', '-')} is for the objective rewards (energy, cost)"
@@ -339,6 +349,13 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and (not _is_int(value) or value < 1):
                 raise InputError(f"{_flag(name)} {value!r}: give a positive integer")
+        floor = self.fill_from
+        if floor is not None and (
+            isinstance(floor, bool)
+            or not isinstance(floor, int | float)
+            or not (math.isfinite(floor) and floor >= 0)
+        ):
+            raise InputError(f"--fill-from {floor!r}: give a level in m >= 0")
         for name in ("select_every", "select_days"):
             value = getattr(self, name)
             if value is not None and (not _is_int(value) or value < 0):
@@ -671,6 +688,22 @@ def _learner_overrides(config: TrainConfig) -> dict[str, Any]:
     return {k: v for k, v in overrides.items() if v is not None}
 
 
+def _fill_rows(
+    transitions: Transitions, decision: DecisionConfig, floor_m: float
+) -> tuple[Transitions, int]:
+    """The transitions with the ``fill`` rows whose state's level is below ``floor_m`` (m)
+    marked :data:`SUCCESSOR_ONLY` (their n-step targets are already summed: the rows
+    after stay whole), and how many fill rows are learned from."""
+    fill = transitions.source == transitions.sources.index("fill")
+    column = decision.feature_names.index("tank_level")
+    low, high = decision.level_bounds_m
+    state = transitions.observations[transitions.stack_index[:, -1], column]
+    level = low + state.astype(np.float64) * (high - low)
+    skip = fill & (level < floor_m - 1e-9)
+    split = np.where(skip, SUCCESSOR_ONLY, transitions.split).astype(transitions.split.dtype)
+    return replace(transitions, split=split), int((fill & ~skip).sum())
+
+
 def _setup_decision(config: TrainConfig, dataset: Dataset, transitions: Transitions) -> _Setup:
     """The objective problem: the chosen sets, n-step returns, η for ``simil-rem``."""
     assert dataset.path is not None
@@ -686,6 +719,8 @@ def _setup_decision(config: TrainConfig, dataset: Dataset, transitions: Transiti
         )
         notes["simil"] = {"rho": config.rho, "mean_eta": float(eta.mean())}
     chosen = n_step(chosen.select(chosen.source_mask(list(sets))), config.setting("n_step"))
+    if "fill" in sets:
+        chosen, notes["fill_rows"] = _fill_rows(chosen, decision, config.setting("fill_from"))
     network = {
         "n_features": decision.n_features,
         "stack": decision.stack,

@@ -8,6 +8,7 @@ import math
 from dataclasses import replace
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 
@@ -177,6 +178,38 @@ def test_the_fill_set_plays_each_training_day_and_is_kept_for_another_reward(obj
     assert (again.reward <= t.reward + 1e-6).all() and (again.reward < t.reward).any()
 
 
+def test_training_learns_the_fill_set_only_at_the_top_of_the_tank():
+    from policies.replay import make_replay
+    from policies.training import SUCCESSOR_ONLY, _fill_rows
+    from simulator.transitions import DayRuns, n_step
+
+    def runs(level: float) -> DayRuns:
+        levels = np.full((2, 1440), level)
+        levels[:, 720:] = level + 3.0  # the afternoon 3 m higher
+        return DayRuns(
+            dates=pd.date_range("2019-05-06", periods=2), level_m=levels,
+            level_end_m=levels.copy(), demand_m3h=np.full((2, 1440), 900.0),
+            energy_kwh=np.zeros((2, 1440)), action=np.zeros((2, 1440), dtype=np.int64),
+            previous_action=np.zeros(2, dtype=np.int64),
+            recorded_end_level_m=np.full(2, level), split=np.zeros(2, dtype=np.int8),
+        )  # fmt: skip
+
+    decision = DecisionConfig()
+    t = decision_transitions(
+        [("operators", runs(4.0)), ("fill", runs(5.5))], decision, objective_config()
+    )
+    t = n_step(t, 8)
+    learned, rows = _fill_rows(t, decision, 8.5)
+    fill = t.source == t.sources.index("fill")
+    assert rows == 2 * 48  # the fill days' afternoons at 8.5 m
+    assert (learned.split[fill][:48] == SUCCESSOR_ONLY).all()  # their mornings at 5.5 m
+    assert (learned.split[~fill] == t.split[~fill]).all()  # the other sets untouched
+    np.testing.assert_array_equal(learned.reward, t.reward)  # the n-step targets kept
+    sampled = make_replay("uniform", learned, split="train", seed=0).sample(4096).indices
+    assert not np.isin(sampled, np.flatnonzero(learned.split == SUCCESSOR_ONLY)).any()
+    assert _fill_rows(t, decision, 0.0)[1] == fill.sum()
+
+
 def test_the_sets_return_minus_the_corrected_energy(objective_set):
     """A perturbed day's undiscounted return × 60 kWh is minus the evaluation's corrected
     energy of the same actions (when it keeps the limits)."""
@@ -298,6 +331,8 @@ def test_the_selection_ranks_violations_before_energy():
         ({"reward": "energy", "select_every": -1}, "--select-every -1: give an integer >= 0"),
         ({"reward": "energy", "algo": "topr"}, "does not learn the objective reward"),
         ({"reward": "pi1", "n_step": 3}, "--n-step is for the objective rewards"),
+        ({"reward": "pi1", "fill_from": 8.0}, "--fill-from is for the objective rewards"),
+        ({"reward": "energy", "fill_from": -1.0}, "--fill-from -1.0: give a level in m >= 0"),
         ({"reward": "energy", "sets": ("logs",)}, "--sets logs"),
         ({"reward": "energy", "decision_minutes": 7}, "it must divide the day"),
         ({"reward": "energy", "huber_delta": 0}, "--huber-delta 0: give a finite number > 0"),

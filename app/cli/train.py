@@ -85,6 +85,7 @@ def _train(args: argparse.Namespace) -> None:
         target_tau=args.target_tau, target_update_interval=args.target_update_interval,
         encoder=args.encoder, lr_schedule=args.lr_schedule, huber_delta=args.huber_delta,
         cql_alpha=args.cql_alpha, select_every=args.select_every, select_days=args.select_days,
+        fill_from=args.fill_from,
     )  # fmt: skip
     phases = _PhaseBars()
     logger = logging.getLogger("policies.training")
@@ -296,6 +297,11 @@ def register(commands: Commands) -> None:
         "--cql-alpha", type=float, metavar="A",
         help="weight of CQL's conservative term, log-sum-exp of Q(s, .) minus Q(s, a_data), "
         "added to the TD loss (default 0; 1 for --algo cql)",
+    )  # fmt: skip
+    tr.add_argument(
+        "--fill-from", type=float, metavar="M",
+        help="energy/cost: learn from the 'fill' set's decisions at a level of at least M m "
+        "only, the others kept as successors (default 8.5; 0: all)",
     )  # fmt: skip
     tr.add_argument(
         "--select-every", type=int, metavar="N",
