@@ -346,7 +346,7 @@ def closed_loop(
     rate = len(flat) / elapsed
     return {
         "clients": clients,
-        "server_processes": len(servers),
+        "ports": len(servers),
         "seconds": round(elapsed, 2),
         "requests": len(flat),
         "requests_per_s": round(rate, 1),
