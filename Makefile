@@ -49,7 +49,7 @@ test: lint typecheck docs
 		"install it with: sudo apt-get install -y chromium"; fi
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
 
-# d3rlpy for the BCQ comparison, in an environment of its own (it pins gymnasium 1.0.0).
+# d3rlpy for the BCQ and CQL comparisons, in an environment of its own (it pins gymnasium 1.0.0).
 D3RLPY_VENV ?= .venv-d3rlpy
 D3RLPY_STAMP := $(D3RLPY_VENV)/.installed-stamp
 bench-d3rlpy: $(D3RLPY_STAMP)

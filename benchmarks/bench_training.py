@@ -17,12 +17,15 @@ Prints one JSON object:
 * ``flops``: the multiply-adds of one update (online forward, its backward ≈ 2× forward,
   the target's forward) and the rate they run at, against a large single-thread matrix
   product in the same run: how far the small batch-36 kernels are from the core's peak;
-* ``d3rlpy``: our discrete BCQ against d3rlpy's ``DiscreteBCQ`` on the same MLP network
-  (flattened 4 × 10 stack → 100 → 100 → Q and imitation heads, shared encoder), the same
-  settings (Adam 3e-5, γ 0.99, Huber TD loss, threshold 0.3, β 1e-2, batch 36) and the
-  same batches, timed alternately on one thread. d3rlpy runs in its own environment
-  (``make bench-d3rlpy`` builds ``.venv-d3rlpy``: d3rlpy 2.8.1 pins gymnasium 1.0.0, we
-  1.4.0) as a child process (``benchmarks/d3rlpy_bcq.py``); skipped if it is missing.
+* ``d3rlpy``: our discrete BCQ and CQL against d3rlpy's ``DiscreteBCQ`` and
+  ``DiscreteCQL`` on the same MLP network (flattened 4 × 10 stack → 100 → 100 → Q, and
+  for BCQ an imitation head on the shared encoder), the same settings (Adam 3e-5, γ 0.99,
+  Huber TD loss, batch 36; BCQ's threshold 0.3 and β 1e-2, CQL's α 1) and the same
+  batches, timed alternately on one thread in rounds of ``--steps`` updates
+  (``benchmarks/d3rlpy_compare.py``, which also prints CQL's learning curves side by side
+  when run on its own). d3rlpy runs in its own environment (``make bench-d3rlpy`` builds
+  ``.venv-d3rlpy``: d3rlpy 2.8.1 pins gymnasium 1.0.0, we 1.4.0) as a child process
+  (``benchmarks/d3rlpy_child.py``); skipped if it is missing.
 
 Run: ``.venv/bin/python benchmarks/bench_training.py [--steps 500] [--repeats 3]
 [--threads 1,2] [--algos dqn,ddqn,rem,bcq] [--d3rlpy-python .venv-d3rlpy/bin/python]``.
@@ -35,17 +38,16 @@ import json
 import os
 import platform
 import statistics
-import subprocess
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import d3rlpy_compare  # the sibling script (benchmarks/ is on the path)
 import numpy as np
 import torch
 from torch.nn.functional import huber_loss
 
-from policies.learners import REM, BCQConfig, Learner, make_learner
+from policies.learners import REM, Learner, make_learner
 from policies.networks import QNetwork, QNetworkConfig
 
 BATCH = 36
@@ -207,95 +209,6 @@ def flops_report(rem_steps_per_s: float) -> dict[str, float | int | str]:
     }
 
 
-class D3rlpyChild:
-    """d3rlpy's DiscreteBCQ in its own environment, timed on request (d3rlpy_bcq.py)."""
-
-    def __init__(self, python: Path, batches: Path, learner: Learner, threads: int) -> None:
-        c = learner.config
-        assert isinstance(c, BCQConfig)
-        script = Path(__file__).with_name("d3rlpy_bcq.py")
-        self.process = subprocess.Popen(
-            [
-                str(python), str(script), "--batches", str(batches),
-                "--threads", str(threads),
-                "--learning-rate", str(c.learning_rate), "--gamma", str(c.gamma),
-                "--hidden", ",".join(str(u) for u in c.network.hidden),
-                "--target-update-interval", str(c.target_update_interval),
-                "--threshold", str(c.threshold), "--logit-penalty", str(c.logit_penalty),
-            ],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-        )  # fmt: skip
-        self.info = self._read()
-
-    def _read(self) -> dict[str, object]:
-        assert self.process.stdout is not None
-        line = self.process.stdout.readline()
-        if not line:
-            raise RuntimeError("d3rlpy child process ended early (run it by hand to see why)")
-        result: dict[str, object] = json.loads(line)
-        return result
-
-    def time_updates(self, steps: int) -> float:
-        assert self.process.stdin is not None
-        self.process.stdin.write(json.dumps({"run": steps}) + "\n")
-        self.process.stdin.flush()
-        return float(self._read()["seconds"])  # type: ignore[arg-type]
-
-    def close(self) -> None:
-        assert self.process.stdin is not None
-        self.process.stdin.close()
-        self.process.wait(timeout=60)
-
-
-def compare_d3rlpy(
-    python: Path, batches: list[RandomBatch], steps: int, repeats: int
-) -> dict[str, object] | str:
-    """Our BCQ and d3rlpy's DiscreteBCQ on the same MLP network and batches, one thread."""
-    if not python.is_file():
-        return f"skipped: {python} not found (make bench-d3rlpy builds it)"
-    ours = make_learner("bcq", seed=0, loss="huber", network={"encoder": "mlp"})
-    torch.set_num_threads(1)
-    with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "batches.npz"
-        np.savez(
-            path,
-            obs=np.stack([b.obs.reshape(BATCH, -1) for b in batches]),
-            next_obs=np.stack([b.next_obs.reshape(BATCH, -1) for b in batches]),
-            action=np.stack([b.action for b in batches]),
-            reward=np.stack([b.reward for b in batches]),
-            done=np.stack([b.done for b in batches]),
-            n_actions=ours.config.network.n_actions,
-        )
-        child = D3rlpyChild(python, path, ours, threads=1)
-        ours_seconds: list[float] = []
-        theirs_seconds: list[float] = []
-        time_updates(ours, batches, 100)  # warm-up both
-        child.time_updates(100)
-        for _ in range(repeats):
-            ours_seconds.append(time_updates(ours, batches, steps))
-            theirs_seconds.append(child.time_updates(steps))
-        child.close()
-    our_parameters = sum(p.numel() for p in ours.online.parameters())
-    ours_best, theirs_best = steps / min(ours_seconds), steps / min(theirs_seconds)
-    return {
-        "network": "MLP 40 → 100 → 100 → Q(5) + imitation(5), shared encoder",
-        "threads": 1,
-        "parameters": {"ours": our_parameters, "d3rlpy": child.info["parameters"]},
-        "d3rlpy_version": child.info["d3rlpy"],
-        "steps_per_s": {
-            "ours": {
-                "best": round(ours_best, 1),
-                "median": round(steps / statistics.median(ours_seconds), 1),
-            },
-            "d3rlpy": {
-                "best": round(theirs_best, 1),
-                "median": round(steps / statistics.median(theirs_seconds), 1),
-            },
-        },
-        "speedup_best": round(ours_best / theirs_best, 2),
-    }
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--steps", type=int, default=500, help="updates per timed run")
@@ -304,7 +217,7 @@ def main() -> None:
     parser.add_argument("--algos", default="dqn,ddqn,rem,bcq", help="algorithms to time")
     parser.add_argument(
         "--d3rlpy-python",
-        default=str(Path(__file__).resolve().parents[1] / ".venv-d3rlpy" / "bin" / "python"),
+        default=str(d3rlpy_compare.DEFAULT_PYTHON),
         help="python of the environment that has d3rlpy (default .venv-d3rlpy)",
     )
     args = parser.parse_args()
@@ -312,6 +225,7 @@ def main() -> None:
     threads = [int(n) for n in args.threads.split(",")]
     algos = args.algos.split(",")
     batches = random_batches()
+    d3rlpy_python = Path(args.d3rlpy_python)
 
     learners = {(algo, n): make_learner(algo, seed=0) for algo in algos for n in threads}
     baseline = BaselineREM()
@@ -363,7 +277,12 @@ def main() -> None:
         "flops": flops_report(steps_per_s["rem"]["threads_1"]["best"])
         if "rem" in algos and 1 in threads
         else "skipped: needs rem on 1 thread",
-        "d3rlpy": compare_d3rlpy(Path(args.d3rlpy_python), batches, args.steps, args.repeats),
+        "d3rlpy": {
+            algo: d3rlpy_compare.compare(
+                algo, batches, every=args.steps, rounds=args.repeats, python=d3rlpy_python
+            )
+            for algo in ("bcq", "cql")
+        },
     }
     print(json.dumps(report, indent=2))
 
