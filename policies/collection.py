@@ -331,7 +331,7 @@ class CollectionConfig:
     fill_levels_m
         The range (m) of the fill's target level (8.5, 10.0).
     fill_window
-        A fill starts at one of the day's first this many decisions (96: any).
+        A fill starts at one of the day's first this many decisions (None: any).
     """
 
     sets: tuple[str, ...] = DEFAULT_SETS
@@ -344,7 +344,7 @@ class CollectionConfig:
     policy: str | None = None
     fill_copies: int = 4
     fill_levels_m: tuple[float, float] = (8.5, 10.0)
-    fill_window: int = 96
+    fill_window: int | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "sets", tuple(self.sets))
@@ -372,6 +372,8 @@ class CollectionConfig:
             raise InputError(f"--epsilon {self.epsilon!r}: it must lie in [0, 1]")
         for name in ("max_hold", "k", "subsample_minutes", "fill_copies", "fill_window"):
             value = getattr(self, name)
+            if value is None and name == "fill_window":
+                continue
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise InputError(f"--{name.replace('_', '-')} {value!r}: give a positive integer")
 

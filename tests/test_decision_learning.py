@@ -146,6 +146,9 @@ def test_a_fill_keeps_a_pump_on_until_the_target_level(generated):
         CollectionConfig(fill_levels_m=(9.0, 8.0))
     with pytest.raises(InputError, match=r"--fill-window 97: give 1 to 96"):
         DecisionBehaviour(OperatorPolicy(), config, fill_levels_m=(9.0, 9.5), fill_window=97)
+    hourly = DecisionConfig(decision_minutes=60)  # the default window: any of the day's 24
+    window = CollectionConfig(sets=("fill",)).fill_window
+    assert DecisionBehaviour(OperatorPolicy(), hourly, fill_window=window).fill_window == 24
 
 
 @pytest.fixture(scope="module")

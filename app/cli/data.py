@@ -215,7 +215,7 @@ def _data_transitions(args: argparse.Namespace) -> None:
         return
     for name, default in (
         ("decision_minutes", 15), ("copies", 8), ("epsilon", 0.2), ("policy", None),
-        ("band", None), ("fill_copies", 4), ("fill_window", 96), ("fill_levels", None),
+        ("band", None), ("fill_copies", 4), ("fill_window", None), ("fill_levels", None),
     ):  # fmt: skip
         if getattr(args, name) != default:
             raise InputError(
@@ -432,9 +432,9 @@ def register(commands: Commands) -> None:
         "(default 4)",
     )  # fmt: skip
     trans.add_argument(
-        "--fill-window", type=int, default=96, metavar="N",
+        "--fill-window", type=int, metavar="N",
         help="objective rewards: a fill starts at one of the day's first N decisions "
-        "(default 96: any)",
+        "(default: any of the day's)",
     )  # fmt: skip
     trans.add_argument(
         "--fill-levels", metavar="LOW,HIGH",
