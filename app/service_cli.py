@@ -223,22 +223,84 @@ def _apikey_revoke(args: argparse.Namespace) -> None:
     )
 
 
-class EmbeddedWorkers:
-    """The worker processes of ``serve``; one that dies is replaced within a second.
+class _ProcessPool:
+    """Processes of ``serve`` that a watcher thread replaces within a second when one dies
+    (the subclass says what a process runs, how many there are and how long each may take
+    to stop after SIGTERM before it is killed)."""
 
-    The run a dead worker held is requeued by a worker once its heartbeat is stale, and
-    resumed from its last checkpoint.
-    """
+    #: What the processes are, in the watcher's name and its messages.
+    kind = "process"
 
     def __init__(self, settings: Settings) -> None:
         self.settings = settings
         self.processes: list[BaseProcess] = []
+        self._stopping = threading.Event()
+        self._watcher = threading.Thread(
+            target=self._watch, name=f"{self.kind}-watcher", daemon=True
+        )
+
+    def _spawn(self, number: int) -> BaseProcess:
+        raise NotImplementedError
+
+    def _count(self) -> int:
+        raise NotImplementedError
+
+    def _join_seconds(self, terminated: float) -> float:
+        """How long to wait for a process after SIGTERM (``terminated``: time.monotonic()
+        once every process was sent it)."""
+        raise NotImplementedError
+
+    def start(self) -> None:
+        """Start the processes and the watcher that replaces dead ones."""
+        self.processes = [self._spawn(number) for number in range(self._count())]
+        if self.processes:
+            self._watcher.start()
+
+    def _watch(self) -> None:
+        while not self._stopping.wait(WATCH_SECONDS):
+            for number, process in enumerate(self.processes):
+                if not process.is_alive() and not self._stopping.is_set():
+                    process.join()
+                    print(
+                        f"pumpsched: {self.kind} process {process.pid} ended (exit code "
+                        f"{process.exitcode}); starting another",
+                        file=sys.stderr,
+                        flush=True,
+                    )
+                    self.processes[number] = self._spawn(number)
+
+    def stop(self) -> None:
+        """SIGTERM each process, and kill the ones still running after their time."""
+        self._stopping.set()
+        if self._watcher.is_alive():
+            self._watcher.join()
+        for process in self.processes:
+            if process.is_alive():
+                process.terminate()
+        terminated = time.monotonic()
+        for process in self.processes:
+            process.join(self._join_seconds(terminated))
+            if process.is_alive():
+                process.kill()
+                process.join()
+
+
+class EmbeddedWorkers(_ProcessPool):
+    """The worker processes of ``serve``; one that dies is replaced within a second.
+
+    The run a dead worker held is requeued by a worker once its heartbeat is stale, and
+    resumed from its last checkpoint. On stop each worker gets SIGTERM (it puts its run
+    back in the queue) and ``WORKER_STOP_SECONDS`` before it is killed.
+    """
+
+    kind = "worker"
+
+    def __init__(self, settings: Settings) -> None:
+        super().__init__(settings)
         # A fork server that has imported the worker's modules once: a new worker (a
         # replacement too) starts at once, and nothing of the API process is inherited.
         self._context = multiprocessing.get_context("forkserver")
         self._context.set_forkserver_preload(["app.worker"])
-        self._stopping = threading.Event()
-        self._watcher = threading.Thread(target=self._watch, name="worker-watcher", daemon=True)
 
     def _spawn(self, number: int) -> BaseProcess:
         from app.worker import run_worker_process
@@ -251,38 +313,11 @@ class EmbeddedWorkers:
         process.start()
         return process
 
-    def start(self) -> None:
-        """Start ``settings.workers`` processes and the watcher that replaces dead ones."""
-        self.processes = [self._spawn(number) for number in range(self.settings.workers)]
-        if self.processes:
-            self._watcher.start()
+    def _count(self) -> int:
+        return self.settings.workers
 
-    def _watch(self) -> None:
-        while not self._stopping.wait(WATCH_SECONDS):
-            for number, process in enumerate(self.processes):
-                if not process.is_alive() and not self._stopping.is_set():
-                    process.join()
-                    print(
-                        f"pumpsched: worker process {process.pid} ended (exit code "
-                        f"{process.exitcode}); starting another",
-                        file=sys.stderr,
-                        flush=True,
-                    )
-                    self.processes[number] = self._spawn(number)
-
-    def stop(self) -> None:
-        """SIGTERM each worker (it puts its run back in the queue), kill the slow ones."""
-        self._stopping.set()
-        if self._watcher.is_alive():
-            self._watcher.join()
-        for process in self.processes:
-            if process.is_alive():
-                process.terminate()
-        for process in self.processes:
-            process.join(WORKER_STOP_SECONDS)
-            if process.is_alive():
-                process.kill()
-                process.join()
+    def _join_seconds(self, terminated: float) -> float:
+        return WORKER_STOP_SECONDS
 
 
 def refuse_sqlite_processes(settings: Settings) -> None:
@@ -327,22 +362,23 @@ def run_server_process(settings_data: dict[str, object], sock: socket.socket) ->
     server.run(sockets=[sock])
 
 
-class ServerProcesses:
+class ServerProcesses(_ProcessPool):
     """The HTTP server processes of ``serve --processes N`` on one listening socket; one that
     dies is replaced within a second.
 
     Each is started fresh (``spawn``: nothing of this process is inherited but the socket),
     runs the whole application (its own policy cache, metrics and rate limits) and takes
-    connections from the shared socket as the kernel hands them out.
+    connections from the shared socket as the kernel hands them out. On stop each gets
+    SIGTERM (it finishes its requests, as ``serve`` does), and those still running after
+    ``shutdown_seconds`` and twice the grace are killed.
     """
 
+    kind = "server"
+
     def __init__(self, settings: Settings, sock: socket.socket) -> None:
-        self.settings = settings
+        super().__init__(settings)
         self.sock = sock
-        self.processes: list[BaseProcess] = []
         self._context = multiprocessing.get_context("spawn")
-        self._stopping = threading.Event()
-        self._watcher = threading.Thread(target=self._watch, name="server-watcher", daemon=True)
 
     def _spawn(self, number: int) -> BaseProcess:
         process = self._context.Process(
@@ -353,44 +389,17 @@ class ServerProcesses:
         process.start()
         return process
 
-    def start(self) -> None:
-        """Start ``settings.processes`` processes and the watcher that replaces dead ones."""
-        self.processes = [self._spawn(number) for number in range(self.settings.processes)]
-        self._watcher.start()
+    def _count(self) -> int:
+        return self.settings.processes
 
-    def _watch(self) -> None:
-        while not self._stopping.wait(WATCH_SECONDS):
-            for number, process in enumerate(self.processes):
-                if not process.is_alive() and not self._stopping.is_set():
-                    process.join()
-                    print(
-                        f"pumpsched: server process {process.pid} ended (exit code "
-                        f"{process.exitcode}); starting another",
-                        file=sys.stderr,
-                        flush=True,
-                    )
-                    self.processes[number] = self._spawn(number)
+    def _join_seconds(self, terminated: float) -> float:
+        deadline = terminated + self.settings.shutdown_seconds + 2 * SHUTDOWN_GRACE_SECONDS
+        return max(0.0, deadline - time.monotonic())
 
     def wait(self) -> None:
         """Block until :meth:`stop` (or a signal that ends this process)."""
         while not self._stopping.wait(WATCH_SECONDS):
             pass
-
-    def stop(self) -> None:
-        """SIGTERM each process (it finishes its requests, as ``serve`` does), and kill the
-        ones still running after ``shutdown_seconds`` and the grace."""
-        self._stopping.set()
-        if self._watcher.is_alive():
-            self._watcher.join()
-        for process in self.processes:
-            if process.is_alive():
-                process.terminate()
-        deadline = time.monotonic() + self.settings.shutdown_seconds + 2 * SHUTDOWN_GRACE_SECONDS
-        for process in self.processes:
-            process.join(max(0.0, deadline - time.monotonic()))
-            if process.is_alive():
-                process.kill()
-                process.join()
 
 
 def admin_key_for_serve(session: Session, asked: bool, secret: bytes) -> tuple[ApiKey, str] | None:
