@@ -155,7 +155,11 @@ def _objective_transitions(args: argparse.Namespace, dataset: Dataset, plant: Pl
     from simulator.files import json_safe
 
     decision = DecisionConfig(decision_minutes=args.decision_minutes).for_layout(plant)
-    fill: dict[str, Any] = {"fill_copies": args.fill_copies, "fill_window": args.fill_window}
+    fill: dict[str, Any] = {  # the options given; CollectionConfig holds the defaults
+        name: value
+        for name, value in (("fill_copies", args.fill_copies), ("fill_window", args.fill_window))
+        if value is not None
+    }
     if args.fill_levels is not None:
         fill["fill_levels_m"] = _levels(args.fill_levels, "--fill-levels")
     collection = CollectionConfig(
@@ -215,7 +219,7 @@ def _data_transitions(args: argparse.Namespace) -> None:
         return
     for name, default in (
         ("decision_minutes", 15), ("copies", 8), ("epsilon", 0.2), ("policy", None),
-        ("band", None), ("fill_copies", 4), ("fill_window", None), ("fill_levels", None),
+        ("band", None), ("fill_copies", None), ("fill_window", None), ("fill_levels", None),
     ):  # fmt: skip
         if getattr(args, name) != default:
             raise InputError(
@@ -426,7 +430,7 @@ def register(commands: Commands) -> None:
         "--seed", type=int, default=0, metavar="S", help="objective rewards: seed of the plays"
     )
     trans.add_argument(
-        "--fill-copies", type=int, default=4, metavar="K",
+        "--fill-copies", type=int, metavar="K",
         help="objective rewards: plays of every training day in the 'fill' set, where one "
         "pump a day is kept on until the tank reaches a random level of --fill-levels "
         "(default 4)",
