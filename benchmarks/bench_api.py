@@ -184,22 +184,10 @@ def database(url: str | None, folder: Path) -> Iterator[str]:
     if url is None:
         yield f"sqlite:///{folder / 'bench.db'}"
         return
-    from sqlalchemy import create_engine, make_url, text
+    from app.db import scratch_schema
 
-    from app.settings import normalise_database_url
-
-    base = normalise_database_url(url)
-    schema = f"pumpsched_bench_{secrets.token_hex(4)}"
-    admin = create_engine(base)
-    with admin.begin() as connection:
-        connection.execute(text(f'CREATE SCHEMA "{schema}"'))
-    scoped = make_url(base).update_query_dict({"options": f"-csearch_path={schema}"})
-    try:
-        yield scoped.render_as_string(hide_password=False)
-    finally:
-        with admin.begin() as connection:
-            connection.execute(text(f'DROP SCHEMA "{schema}" CASCADE'))
-        admin.dispose()
+    with scratch_schema(url, "pumpsched_bench") as scoped:
+        yield scoped
 
 
 def cpu_ms_per_request(before: float | None, after: float | None, requests: int) -> float | None:

@@ -14,13 +14,12 @@ from pathlib import Path
 from typing import Any
 
 from fastapi.testclient import TestClient
-from sqlalchemy import create_engine, make_url, text
 
 from app import crud
 from app.datasets import register_dataset
-from app.db import make_engine, make_sessionmaker, upgrade
+from app.db import make_engine, make_sessionmaker, scratch_schema, upgrade
 from app.main import create_app
-from app.settings import Settings, normalise_database_url
+from app.settings import Settings
 from policies.learners import make_learner
 from simulator.dataset import Dataset, read_dataset
 from simulator.problem import ProblemConfig
@@ -55,18 +54,8 @@ def free_port() -> int:
 @contextmanager
 def pg_schema(url: str) -> Iterator[str]:
     """A URL on a new, empty schema of the PostgreSQL server at ``url``; dropped afterwards."""
-    base = normalise_database_url(url)
-    schema = f"pumpsched_test_{secrets.token_hex(4)}"
-    admin = create_engine(base)
-    with admin.begin() as connection:
-        connection.execute(text(f'CREATE SCHEMA "{schema}"'))
-    scoped = make_url(base).update_query_dict({"options": f"-csearch_path={schema}"})
-    try:
-        yield scoped.render_as_string(hide_password=False)
-    finally:
-        with admin.begin() as connection:
-            connection.execute(text(f'DROP SCHEMA "{schema}" CASCADE'))
-        admin.dispose()
+    with scratch_schema(url, "pumpsched_test") as scoped:
+        yield scoped
 
 
 def settings_for(tmp_path: Path, database_url: str, **overrides: object) -> Settings:
