@@ -14,6 +14,8 @@ __all__ = [
     "IMPORT_MAX_FILL_MINUTES",
     "IMPORT_MAX_GAP_MINUTES",
     "OBJECTIVE_KINDS",
+    "OBSERVATION_VERSION",
+    "OBSERVATION_VERSIONS",
     "REWARD_KINDS",
     "SPLITS",
 ]
@@ -27,6 +29,10 @@ REWARD_KINDS: tuple[str, ...] = ("pi1", "pi2")
 #: The objective rewards: ``energy`` (kWh) and ``cost`` (€ under a tariff)
 #: (:mod:`simulator.objective`).
 OBJECTIVE_KINDS: tuple[str, ...] = ("energy", "cost")
+#: The decision observation made by default, and the versions read
+#: (:mod:`simulator.decisions`; 1 is the paper's minute observation).
+OBSERVATION_VERSION = 2
+OBSERVATION_VERSIONS: tuple[int, ...] = (2, 3)
 #: First day of a generated data set (:attr:`simulator.generate.GenerateConfig.start`).
 GENERATE_START = "2019-01-01"
 #: Tank level (m) a generated data set starts from

@@ -26,7 +26,16 @@ feature                         unit       value at decision minute t
 ``month``                       —          1–12
 ``quality_flag``                0/1        a start level of minute k ≤ t today was below
                                            the quality level (5 m)
+``above_band`` (version 3)      m          :math:`\\max(0, h_t - h_{high})`, clipped at 1 m
+``below_band`` (version 3)      m          :math:`\\max(0, h_{low} - h_t)`, clipped at 1 m
 ==============================  =========  ===============================================
+
+Version 2 (the default) has the first 16 rows; version 3 adds the height above and below
+the objective's band :math:`[h_{low}, h_{high}]` (``band_m``, the levels outside which
+every minute pays the band penalty, :mod:`simulator.objective`). The level alone carries
+the same information, but a network fitted mostly on states inside the band extrapolates
+the value there (more water is worth more) beyond it; the two ramps give it the kink of
+the penalty as an input.
 
 The policy reads the stack of the last ``stack`` decision observations of the day (the
 last hour at 15 min), padded at the day's start with its first one.
@@ -54,6 +63,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 
+from simulator.choices import OBSERVATION_VERSION, OBSERVATION_VERSIONS
 from simulator.constraints import OperatingLimits
 from simulator.demand import DemandConfig, expected_demand_m3h
 from simulator.errors import InputError, known_fields
@@ -67,6 +77,7 @@ from simulator.problem import (
 
 __all__ = [
     "OBSERVATION_VERSION",
+    "OBSERVATION_VERSIONS",
     "DayDecisions",
     "DecisionConfig",
     "DecisionTracker",
@@ -75,8 +86,6 @@ __all__ = [
     "day_decisions",
 ]
 
-#: Version of the decision observation (1 is the paper's minute observation).
-OBSERVATION_VERSION = 2
 
 _MINUTES_PER_DAY = 1440
 
@@ -108,8 +117,12 @@ class DecisionConfig:
     demand
         The demand model whose expectation gives ``expected_remaining_demand``.
     version
-        The observation version (:data:`OBSERVATION_VERSION`); artifacts of another are
-        refused.
+        The observation version, one of :data:`OBSERVATION_VERSIONS` (default
+        :data:`OBSERVATION_VERSION`); artifacts of another are refused.
+    band_m
+        (low, high) m: the objective's band, whose distances version 3 observes; required
+        by version 3, unused by version 2. Set it from the objective
+        (:attr:`simulator.objective.ObjectiveConfig.band_m`) that the transitions use.
     """
 
     decision_minutes: int = 15
@@ -124,6 +137,7 @@ class DecisionConfig:
     limits: OperatingLimits = field(default_factory=OperatingLimits)
     demand: DemandConfig = field(default_factory=DemandConfig)
     version: int = OBSERVATION_VERSION
+    band_m: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         for name in ("decision_minutes", "stack", "step_seconds"):
@@ -147,10 +161,15 @@ class DecisionConfig:
                 raise InputError(f"decision {name} is {bounds!r}: expected (low, high), high > low")
         if len(self.actions) < 2 or self.actions[0] != NOP:
             raise InputError(f"decision actions {self.actions!r}: expected {NOP!r} and pumps")
-        if self.version != OBSERVATION_VERSION:
+        _check_version(self.version)
+        if self.band_m is not None:
+            band = tuple(float(v) for v in self.band_m)
+            if len(band) != 2 or not (np.isfinite(band).all() and band[0] < band[1]):
+                raise InputError(f"decision band_m is {self.band_m!r}: expected (low, high) m")
+            object.__setattr__(self, "band_m", band)
+        elif self.version >= 3:
             raise InputError(
-                f"decision observation version {self.version}: this pumpsched reads version "
-                f"{OBSERVATION_VERSION}; retrain the policy"
+                f"decision observation version {self.version} observes the band: give band_m"
             )
 
     # ------------------------------------------------------------------ derived
@@ -193,12 +212,13 @@ class DecisionConfig:
             "minutes_left",
             "month",
             "quality_flag",
+            *(("above_band", "below_band") if self.version >= 3 else ()),
         )
 
     @property
     def n_features(self) -> int:
-        """Length of one decision observation: 8 + 2 × pumps (16)."""
-        return 8 + 2 * len(self.pump_names)
+        """Length of one decision observation: 8 + 2 × pumps (16), 2 more in version 3."""
+        return 8 + 2 * len(self.pump_names) + (2 if self.version >= 3 else 0)
 
     @property
     def feature_bounds(self) -> tuple[tuple[float, float], ...]:
@@ -214,6 +234,7 @@ class DecisionConfig:
             (0.0, float(_MINUTES_PER_DAY)),
             self.month_bounds,
             (0.0, 1.0),
+            *(((0.0, 1.0),) * 2 if self.version >= 3 else ()),
         )
 
     @property
@@ -237,11 +258,7 @@ class DecisionConfig:
     def from_dict(cls, data: Mapping[str, Any]) -> DecisionConfig:
         """The configuration written by :meth:`to_dict`."""
         values = known_fields(cls, data, "decision configuration")
-        if values.get("version", OBSERVATION_VERSION) != OBSERVATION_VERSION:
-            raise InputError(
-                f"decision observation version {values.get('version')!r}: this pumpsched "
-                f"reads version {OBSERVATION_VERSION}; retrain the policy"
-            )
+        _check_version(values.get("version", OBSERVATION_VERSION))
         for name, value in values.items():
             if isinstance(value, list):
                 values[name] = tuple(value)
@@ -252,6 +269,24 @@ class DecisionConfig:
             demand["blend"] = tuple(tuple(pair) for pair in demand.get("blend", ()))
             values["demand"] = DemandConfig(**demand)
         return cls(**values)
+
+
+def _check_version(version: object) -> None:
+    if version not in OBSERVATION_VERSIONS:
+        readable = " and ".join(str(v) for v in OBSERVATION_VERSIONS)
+        raise InputError(
+            f"decision observation version {version!r}: this pumpsched reads versions "
+            f"{readable}; retrain the policy"
+        )
+
+
+def _band_distances(
+    config: DecisionConfig, level_m: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(above, below) m: :math:`\\max(0, h - h_{high})` and :math:`\\max(0, h_{low} - h)`."""
+    assert config.band_m is not None
+    low, high = config.band_m
+    return np.maximum(level_m - high, 0.0), np.maximum(low - level_m, 0.0)
 
 
 def _bounds(config: DecisionConfig) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -419,6 +454,8 @@ def day_decisions(
     raw[..., 5 + 2 * pumps] = _MINUTES_PER_DAY - minute_of_day
     raw[..., 6 + 2 * pumps] = _month_of(days)[:, None]
     raw[..., 7 + 2 * pumps] = quality[:, minutes]
+    if config.version >= 3:
+        raw[..., 8 + 2 * pumps], raw[..., 9 + 2 * pumps] = _band_distances(config, raw[..., 0])
     low, span = _bounds(config)
     observations = _normalise(raw, low, span)
     mask = allowed_actions(running, started[:, minutes], config.n_actions)
@@ -553,6 +590,8 @@ class DecisionTracker:
         raw[:, 5 + 2 * n] = _MINUTES_PER_DAY - minute
         raw[:, 6 + 2 * n] = self._month
         raw[:, 7 + 2 * n] = self._quality
+        if c.version >= 3:
+            raw[:, 8 + 2 * n], raw[:, 9 + 2 * n] = _band_distances(c, level)
         self._row = _normalise(raw, self._low, self._span)
         decide = self.is_decision()
         push = decide & ~self._fresh

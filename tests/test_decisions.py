@@ -71,8 +71,10 @@ def test_decision_features_of_a_day_worked_out_by_hand():
     assert decided.mask[0, 53].tolist() == [True, True, False, False, True]
 
 
-def test_the_tracker_gives_the_vectorised_observations_minute_by_minute():
-    config = DecisionConfig()
+@pytest.mark.parametrize("version", [2, 3])
+def test_the_tracker_gives_the_vectorised_observations_minute_by_minute(version):
+    band = (3.3, 9.0) if version == 3 else None
+    config = DecisionConfig(version=version, band_m=band)
     rng = np.random.default_rng(4)
     dates = [pd.Timestamp("2019-03-04"), pd.Timestamp("2019-12-25")]
     level = 3.0 + 6.0 * rng.random((2, STEPS))
@@ -80,7 +82,7 @@ def test_the_tracker_gives_the_vectorised_observations_minute_by_minute():
     action = np.repeat(rng.integers(0, 5, (2, 96)), 15, axis=1)
     previous = np.array([0, 3])
     decided = day_decisions(dates, level, demand, action, previous, config)
-    stacks = decided.observations[:, decided.stack_index(config.stack)]  # (2, 96, 4, 16)
+    stacks = decided.observations[:, decided.stack_index(config.stack)]  # (2, 96, 4, F)
     tracker = DecisionTracker(config)
     tracker.start_days(dates)
     before = previous.copy()
@@ -93,11 +95,38 @@ def test_the_tracker_gives_the_vectorised_observations_minute_by_minute():
         before = action[:, t]
 
 
+def test_version_3_observes_the_height_above_and_below_the_band():
+    config = DecisionConfig(version=3, band_m=(3.3, 9.0))
+    assert config.n_features == 18
+    assert config.feature_names[-2:] == ("above_band", "below_band")
+    level, demand, action = _day({})
+    level[:] = 6.0
+    level[0:15] = 9.4  # decision 0: 0.4 m above the band's top
+    level[15:30] = 3.0  # decision 1: 0.3 m below its bottom
+    level[30:45] = 11.0  # decision 2: 2 m above, clipped at 1 m
+    date = pd.Timestamp("2019-07-01")
+    decided = day_decisions([date], level[None], demand[None], action[None], [0], config)
+    obs = decided.observations[0]
+    np.testing.assert_allclose(obs[:4, -2], [0.4, 0.0, 1.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(obs[:4, -1], [0.0, 0.3, 0.0, 0.0], atol=1e-6)
+    # the first 16 features are version 2's
+    plain = day_decisions([date], level[None], demand[None], action[None], [0], DecisionConfig())
+    np.testing.assert_array_equal(obs[:, :16], plain.observations[0])
+    again = DecisionConfig.from_dict(config.to_dict())
+    assert again == config and again.band_m == (3.3, 9.0)
+
+
 def test_bad_decision_intervals_are_refused():
     with pytest.raises(InputError, match="--decision-minutes 7: it must divide the day"):
         DecisionConfig(decision_minutes=7)
-    with pytest.raises(InputError, match="observation version 1"):
+    with pytest.raises(InputError, match="observation version 1: this pumpsched reads versions 2"):
         DecisionConfig.from_dict({**DecisionConfig().to_dict(), "version": 1})
+    with pytest.raises(InputError, match="observation version 4"):
+        DecisionConfig(version=4)
+    with pytest.raises(InputError, match="version 3 observes the band: give band_m"):
+        DecisionConfig(version=3)
+    with pytest.raises(InputError, match=r"band_m is \(9.0, 3.3\)"):
+        DecisionConfig(version=3, band_m=(9.0, 3.3))
 
 
 def _objective(**changes):

@@ -15,6 +15,8 @@ from simulator.choices import (
     IMPORT_MAX_FILL_MINUTES,
     IMPORT_MAX_GAP_MINUTES,
     OBJECTIVE_KINDS,
+    OBSERVATION_VERSION,
+    OBSERVATION_VERSIONS,
     REWARD_KINDS,
     SPLITS,
 )
@@ -143,6 +145,8 @@ def _band(spec: str | None, plant: PlantLayout) -> dict[str, float]:
 
 def _objective_transitions(args: argparse.Namespace, dataset: Dataset, plant: PlantLayout) -> None:
     """``data transitions --reward energy|cost``: the decision sets, played and saved."""
+    from dataclasses import replace
+
     from tqdm import tqdm
 
     from policies.collection import (
@@ -168,6 +172,8 @@ def _objective_transitions(args: argparse.Namespace, dataset: Dataset, plant: Pl
     )  # fmt: skip
     band: dict[str, Any] = _band(args.band, plant)  # the margins, typed for the overrides
     objective = objective_config(args.reward, tariff(args.tariff), **band)
+    if args.observation_version >= 3:  # it observes the band the reward penalises
+        decision = replace(decision, version=args.observation_version, band_m=objective.band_m)
     t0 = time.perf_counter()
     bars: dict[str, tqdm[Any]] = {}
 
@@ -448,6 +454,12 @@ def register(commands: Commands) -> None:
         "--band", metavar="LOW,HIGH",
         help="objective rewards: the levels (m) outside which every minute is penalised "
         "(default 3.3,9.0: 0.3 m above the safety level, 1 m below the maximum)",
+    )  # fmt: skip
+    trans.add_argument(
+        "--observation-version", type=int, choices=OBSERVATION_VERSIONS,
+        default=OBSERVATION_VERSION, metavar="V",
+        help=f"objective rewards: the decision observation (default {OBSERVATION_VERSION}; "
+        "3 adds the height above and below --band)",
     )  # fmt: skip
     trans.add_argument("--network", metavar="FILE.inp", help=NETWORK_HELP)
     trans.add_argument(
