@@ -90,8 +90,12 @@ is then in currency; keep it far above a day's cost.
 
 from __future__ import annotations
 
+import hashlib
 import math
+import struct
+import threading
 import time as clock
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -376,47 +380,270 @@ class _Limits:
         )
 
 
-def _transitions(
-    model: PumpModel,
+@dataclass(frozen=True, eq=False)
+class _Table:
+    r"""The pump model's table as the DP's kernels read it: :meth:`PumpModel.lookup`
+    operation by operation (the same bits) with fewer operations.
+
+    :meth:`PumpModel.lookup` takes :math:`p = \mathrm{clip}((h - h_0)/\Delta h, 0, n - 1)`,
+    :math:`j = \min(\lfloor p \rfloor, n - 2)`, :math:`w = p - j` and
+    :math:`Q = Q_j + w\,(Q_{j+1} - Q_j)`. Here ``flow_slope`` and ``power_slope``
+    ``(A, n)`` hold :math:`Q_{j+1} - Q_j` per column, and the last column of ``flow`` and
+    ``power`` holds what the look-up gives at the top, :math:`Q_{n-2} + 1 \cdot (Q_{n-1} -
+    Q_{n-2})`, with slope 0: then :math:`j = \lfloor p \rfloor` needs no ``min`` (at
+    :math:`p = n - 1` it reads that value plus :math:`0 \cdot 0`). The position clip is a
+    no-op (rounding is monotone) when the grid covers the tank, as the levels stay in
+    :math:`[h_{min}, h_{max}]`; ``clip_position`` says whether it is needed. ``key``
+    identifies the content (table, tank, step) for the transition cache.
+    """
+
+    flow: NDArray[np.float64]
+    flow_slope: NDArray[np.float64]
+    power: NDArray[np.float64]
+    power_slope: NDArray[np.float64]
+    start: float
+    step: float
+    top: float
+    scale: float
+    hours: float
+    low: float
+    high: float
+    idle_nop: bool
+    clip_position: bool
+    key: bytes
+
+    @classmethod
+    def of(cls, model: PumpModel) -> _Table:
+        columns: list[NDArray[np.float64]] = []
+        for table in (model.flow_m3h, model.power_kw):
+            slope = np.zeros_like(table)
+            slope[:, :-1] = table[:, 1:] - table[:, :-1]
+            value = table.copy()
+            value[:, -1] = table[:, -2] + 1.0 * slope[:, -2]  # the look-up at p = n - 1
+            slope[:, -1] = 0.0
+            columns += [value, slope]
+        n = model.flow_m3h.shape[1]
+        start, step = float(model.level_m[0]), model.level_step_m
+        low, high = float(model.min_level_m), float(model.max_level_m)
+        clip_position = not (start <= low and (high - start) / step <= n - 1.0)
+        digest = hashlib.blake2b(digest_size=20)
+        for array in (model.level_m, model.flow_m3h, model.power_kw):
+            digest.update(np.ascontiguousarray(array, dtype=np.float64).tobytes())
+        digest.update(struct.pack("<3dq", model.tank_area_m2, low, high, model.step_seconds))
+        return cls(
+            flow=columns[0], flow_slope=columns[1], power=columns[2], power_slope=columns[3],
+            start=start, step=step, top=n - 1.0,
+            scale=model.step_seconds / (3600.0 * model.tank_area_m2),
+            hours=model.step_seconds / 3600.0, low=low, high=high,
+            idle_nop=not (model.flow_m3h[0].any() or model.power_kw[0].any()),
+            clip_position=clip_position, key=digest.digest(),
+        )  # fmt: skip
+
+    def position(self, level: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+        """``out`` = p, the level's position on the table's grid (see above)."""
+        if self.start:
+            np.subtract(level, self.start, out=out)
+            np.divide(out, self.step, out=out)
+        else:  # h - 0.0 is h
+            np.divide(level, self.step, out=out)
+        if self.clip_position:
+            np.maximum(out, 0.0, out=out)
+            np.minimum(out, self.top, out=out)
+
+
+#: Blocks whose transitions from the level grid are kept between calls (least recently
+#: used first out): 384 blocks of 15 min are four 24 h horizons, ≈ 48 kB each on the
+#: reference network's 501-level grid.
+TRANSITION_CACHE_BLOCKS = 384
+_TRANSITIONS: OrderedDict[bytes, tuple[NDArray[Any], ...]] = OrderedDict()
+_TRANSITIONS_LOCK = threading.Lock()
+
+
+def clear_transition_cache() -> None:
+    """Forget the block transitions kept between calls (see :func:`plan_schedule`)."""
+    with _TRANSITIONS_LOCK:
+        _TRANSITIONS.clear()
+
+
+def _pump_block(
+    table: _Table,
+    action: int,
     level_m: NDArray[np.float64],
     demand: NDArray[np.float64],
-    price: NDArray[np.float64],
-    valid: NDArray[np.float64],
+    priced_hours: NDArray[np.float64],
+    floor: NDArray[np.float64],
+    ceiling: NDArray[np.float64],
+    quality_m: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.uint16], NDArray[np.bool_]]:
+    r"""One action held over blocks of ``m`` steps from every level of ``level_m`` ``(L,)``.
+
+    ``demand`` (m³/h), ``priced_hours`` (:math:`\pi_t \Delta t`, h), ``floor`` and
+    ``ceiling`` (m) are ``(B, m)`` per block and step. Per step, on ``(B, L)`` arrays
+    written in place,
+
+    .. math::
+
+        h_{t+1} = \mathrm{clip}\bigl(h_t + (Q_a(h_t) - d_t)\,\Delta t / A,\ h_{min}, h_{max}\bigr),
+        \quad c \mathrel{+}= \pi_t \Delta t\, P_a(h_t),
+
+    a step is outside if :math:`\min(h_t, h_{t+1})` < floor or :math:`\max(h_t, h_{t+1})`
+    > ceiling, and the quality level is reached if :math:`\min(h_t, h_{t+1}) < h_{qual}`.
+    Returns the end level, the priced energy, the steps outside and the quality flag,
+    each ``(B, L)``.
+    """
+    blocks, steps = demand.shape
+    shape = (blocks, len(level_m))
+    h = np.empty(shape)
+    h[...] = level_m
+    after, position, f0, slope, p0 = (np.empty(shape) for _ in range(5))
+    low, high = np.empty(shape), np.empty(shape)
+    left = np.empty(shape, dtype=np.int64)
+    cost = np.zeros(shape)
+    outside = np.zeros(shape, dtype=np.uint16)
+    quality = np.zeros(shape, dtype=bool)
+    below, above = np.empty(shape, dtype=bool), np.empty(shape, dtype=bool)
+    flow, flow_slope = table.flow[action], table.flow_slope[action]
+    power, power_slope = table.power[action], table.power_slope[action]
+    for t in range(steps):
+        # Q_a(h), P_a(h): PumpModel.lookup
+        table.position(h, position)
+        left[...] = position  # ⌊p⌋ (p ≥ 0)
+        np.subtract(position, left, out=position)  # w
+        flow.take(left, out=f0, mode="clip")  # in range: "clip" only skips the check
+        flow_slope.take(left, out=slope, mode="clip")
+        np.multiply(position, slope, out=slope)
+        np.add(f0, slope, out=f0)
+        power.take(left, out=p0, mode="clip")
+        power_slope.take(left, out=slope, mode="clip")
+        np.multiply(position, slope, out=slope)
+        np.add(p0, slope, out=p0)
+        # the step
+        np.subtract(f0, demand[:, t, None], out=f0)
+        np.multiply(f0, table.scale, out=f0)
+        np.add(h, f0, out=after)
+        np.maximum(after, table.low, out=after)
+        np.minimum(after, table.high, out=after)
+        np.multiply(p0, priced_hours[:, t, None], out=p0)
+        np.add(cost, p0, out=cost)
+        np.minimum(h, after, out=low)
+        np.maximum(h, after, out=high)
+        np.less(low, floor[:, t, None], out=below)
+        np.greater(high, ceiling[:, t, None], out=above)
+        np.logical_or(below, above, out=below)
+        np.add(outside, below, out=outside, casting="unsafe")
+        np.less(low, quality_m, out=below)
+        np.logical_or(quality, below, out=quality)
+        h, after = after, h
+    return h, cost, outside, quality
+
+
+def _idle_block(
+    table: _Table,
+    level_m: NDArray[np.float64],
+    demand: NDArray[np.float64],
+    floor: NDArray[np.float64],
+    ceiling: NDArray[np.float64],
+    quality_m: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.uint16], NDArray[np.bool_]]:
+    r""":func:`_pump_block` for NOP when the table's NOP row is zero (no flow, no power).
+
+    Then :math:`Q_0 = P_0 = 0` exactly, the energy is 0, and with a demand ≥ 0 the level
+    only falls: :math:`h_{t+1} = \max(h_t + (0 - d_t)\,\Delta t / A, h_{min}) \le h_t`, so a
+    step's lowest level is :math:`h_{t+1}`, its highest :math:`h_t`, and the quality level is
+    reached iff the block ends below it — the same values with a third of the work.
+    """
+    blocks, steps = demand.shape
+    shape = (blocks, len(level_m))
+    h = np.empty(shape)
+    h[...] = level_m
+    fall = (0.0 - demand) * table.scale  # (B, m): Q = 0 exactly
+    outside = np.zeros(shape, dtype=np.uint16)
+    below, above = np.empty(shape, dtype=bool), np.empty(shape, dtype=bool)
+    for t in range(steps):
+        np.greater(h, ceiling[:, t, None], out=above)
+        np.add(h, fall[:, t, None], out=h)
+        np.maximum(h, table.low, out=h)
+        np.less(h, floor[:, t, None], out=below)
+        np.logical_or(below, above, out=below)
+        np.add(outside, below, out=outside, casting="unsafe")
+    return h, np.zeros(shape), outside, h < quality_m
+
+
+#: Blocks per kernel call: (32, 501) arrays (128 kB) stay in the processor's cache.
+_CHUNK_BLOCKS = 32
+
+
+def _grid_transitions(
+    table: _Table,
+    grid: NDArray[np.float64],
+    horizon: _Horizon,
     limits: _Limits,
-    raise_m: NDArray[np.float64],
-    lower_m: NDArray[np.float64],
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.bool_]]:
-    """Every action over blocks, from the levels ``level_m`` (broadcast to ``(K, A, L)``);
-    ``raise_m`` and ``lower_m`` ``(K, T)`` narrow the limits per step (the band).
+    """Every action over every block from every level of ``grid`` ``(L,)``.
 
     Returns the end level (m), the priced energy (kWh × tariff), the steps outside the
-    limits and whether the level fell below the quality level, each ``(K, A, L)``.
+    limits and whether the level fell below the quality level, each ``(K, A, L)`` — the
+    values of the step-by-step recursion of :func:`_pump_block`, bit for bit. A block's
+    result depends only on its demand, prices and band per step, the limits, the grid and
+    the table: it is looked up in, or added to, a cache of the last
+    :data:`TRANSITION_CACHE_BLOCKS` blocks, keyed by exactly those bytes.
     """
-    k, width = demand.shape
-    actions = np.arange(model.n_actions)[None, :, None]
-    shape = np.broadcast_shapes((k, model.n_actions, 1), level_m.shape)
-    h = np.broadcast_to(level_m, shape).astype(np.float64)
-    cost = np.zeros(shape)
-    outside = np.zeros(shape)
-    quality = np.zeros(shape, dtype=bool)
-    scale = model.step_seconds / (3600.0 * model.tank_area_m2)
-    hours = model.step_seconds / 3600.0
-    for t in range(width):
-        v = valid[:, t, None, None]
-        flow, power = model.lookup(h, actions)
-        step_scale = scale * v
-        after = np.clip(
-            h + (flow - demand[:, t, None, None]) * step_scale, model.min_level_m, model.max_level_m
-        )
-        low = np.minimum(h, after)
-        high = np.maximum(h, after)
-        cost += (price[:, t, None, None] * hours) * power * v
-        floor = limits.low_m + raise_m[:, t, None, None]
-        ceiling = limits.high_m - lower_m[:, t, None, None]
-        outside += ((low < floor) | (high > ceiling)) * v
-        quality |= (low < limits.quality_m) & (v > 0)
-        h = after
-    return h, cost, outside, quality
+    k_blocks = horizon.blocks
+    n_actions = table.flow.shape[0]
+    shape = (k_blocks, n_actions, len(grid))
+    end, cost = np.empty(shape), np.empty(shape)
+    outside, quality = np.empty(shape), np.empty(shape, dtype=bool)
+    lengths = np.diff(horizon.edges)
+    floor = limits.low_m + horizon.raise_m
+    ceiling = limits.high_m - horizon.lower_m
+    priced_hours = horizon.price * table.hours
+    head = table.key + struct.pack(
+        "<3d3dq", float(grid[0]), float(grid[-1]), float(len(grid)),
+        limits.low_m, limits.high_m, limits.quality_m, n_actions,
+    )  # fmt: skip
+    keys: list[bytes] = []
+    missing: dict[int, list[int]] = {}
+    with _TRANSITIONS_LOCK:
+        for k in range(k_blocks):
+            m = int(lengths[k])
+            key = b"".join(
+                (head, struct.pack("<q", m), horizon.demand[k, :m].tobytes(),
+                 horizon.price[k, :m].tobytes(), horizon.raise_m[k, :m].tobytes(),
+                 horizon.lower_m[k, :m].tobytes())
+            )  # fmt: skip
+            keys.append(key)
+            hit = _TRANSITIONS.get(key)
+            if hit is None:
+                missing.setdefault(m, []).append(k)
+                continue
+            _TRANSITIONS.move_to_end(key)
+            end[k], cost[k], outside[k], quality[k] = hit
+    for m, chosen in missing.items():
+        for first in range(0, len(chosen), _CHUNK_BLOCKS):
+            rows = np.array(chosen[first : first + _CHUNK_BLOCKS])
+            inputs = (horizon.demand[rows, :m], floor[rows, :m], ceiling[rows, :m])
+            for a in range(n_actions):
+                if a == 0 and table.idle_nop:
+                    result = _idle_block(table, grid, *inputs, limits.quality_m)
+                else:
+                    result = _pump_block(
+                        table, a, grid, inputs[0], priced_hours[rows, :m], inputs[1],
+                        inputs[2], limits.quality_m,
+                    )  # fmt: skip
+                end[rows, a], cost[rows, a], outside[rows, a], quality[rows, a] = result
+    if missing:
+        with _TRANSITIONS_LOCK:
+            for chosen in missing.values():
+                for k in chosen:
+                    entry = (end[k].copy(), cost[k].copy(), outside[k].astype(np.uint16),
+                             quality[k].copy())  # fmt: skip
+                    for array in entry:
+                        array.setflags(write=False)
+                    _TRANSITIONS[keys[k]] = entry
+                    _TRANSITIONS.move_to_end(keys[k])
+            while len(_TRANSITIONS) > TRANSITION_CACHE_BLOCKS:
+                _TRANSITIONS.popitem(last=False)
+    return end, cost, outside, quality
 
 
 # ---------------------------------------------------------------------- the DP
@@ -449,6 +676,86 @@ def _after_block(value: NDArray[np.float64], midnight: bool, penalty: float) -> 
     missed = np.array([penalty, 0.0])[None, None, :, None]
     result: NDArray[np.float64] = np.broadcast_to(reset, value.shape) + missed
     return result
+
+
+def _backward(
+    terminal: NDArray[np.float64],
+    cost: NDArray[np.float64],
+    left: NDArray[np.int64],
+    weight: NDArray[np.float64],
+    quality: NDArray[np.bool_],
+    day_end: NDArray[np.bool_],
+    penalty: float,
+) -> list[NDArray[np.float64]]:
+    r"""The backward pass: :math:`\tilde V_{k+1}` ``(A, 2^P, 2, L)`` of every block k.
+
+    ``terminal`` ``(L,)`` is :math:`V_K` on the grid; ``cost`` (penalties included),
+    ``left``, ``weight`` and ``quality`` ``(K, A, L)`` are the block transitions from the
+    grid (the end level's left grid point j and the weight w of the right one). With
+    :math:`q' = q \lor` ``quality[k, a, i]`` and
+
+    .. math::
+
+        H_k(a, S, q, i) = \bigl(c_k(h_i, a) + \tilde V_{k+1}(h_j, a, S, q')\bigr)
+            + w \bigl(\tilde V_{k+1}(h_{j+1}, a, S, q') - \tilde V_{k+1}(h_j, a, S, q')\bigr),
+
+    going on with p is :math:`H_k(p, S, q, i)` and starting a is
+    :math:`H_k(a, S \cup \{a\}, q, i)`, so that
+
+    .. math::
+
+        F_k(S, q, i) = \min\Bigl(H_k(0, S, q, i),
+            \min_{a \notin S} H_k(a, S \cup \{a\}, q, i)\Bigr), \qquad
+        V_k(0, \cdot) = F_k, \quad V_k(p, \cdot) = \min(F_k, H_k(p, \cdot)).
+
+    :math:`H_k` is two gathers (``np.take``) of the flattened :math:`\tilde V_{k+1}` for
+    all (a, S, q, i) at once, the same sums in the same order as a state-by-state
+    evaluation (the same bits). Pump a is bit a − 1 of S: with the set axis seen as P axes
+    of 2, the sets without pump a and the sets with it are two strided views, so the
+    minimum over the pumps that may start is P in-place minima without a gather.
+    """
+    k_blocks, n_actions, count = cost.shape
+    pumps = n_actions - 1
+    n_sets = 1 << pumps
+    shape = (n_actions, n_sets, 2, count)
+    # V_K..V_1 in one array (≥ 4 MB: numpy asks the kernel for huge pages); V_0 is not
+    # needed, the forward pass starts from Ṽ_1.
+    values = np.empty((k_blocks, *shape))
+    values[-1] = terminal
+    after: list[NDArray[np.float64]] = [values[-1]] * k_blocks
+    # flat offset of (a, S, q, i) in a C-ordered (A, 2^P, 2, L) array
+    rows = np.arange(n_actions)[:, None] * n_sets + np.arange(n_sets)[None, :]  # (A, S)
+    base = (rows * (2 * count))[:, :, None, None]  # (A, S, 1, 1)
+    q_base = np.arange(2)[None, :, None]  # (1, 2, 1)
+    bit_shape = (2,) * pumps + (2 * count,)  # S = Σ_b bit_b 2^b: bit b on axis P − 1 − b
+    without = [(slice(None),) * (pumps - a) + (0,) for a in range(1, n_actions)]
+    with_pump = [(slice(None),) * (pumps - a) + (1,) for a in range(1, n_actions)]
+    v0, v1 = np.empty(shape), np.empty(shape)
+    index = np.empty(shape, dtype=np.int64)
+    for k in range(k_blocks - 1, -1, -1):
+        # values[k] holds V_{k+1}
+        nxt = np.ascontiguousarray(_after_block(values[k], bool(day_end[k + 1]), penalty))
+        after[k] = nxt
+        if k == 0:
+            break
+        offset = (q_base | quality[k][:, None, :]) * count + left[k][:, None, :]  # (A, 2, L)
+        np.add(base, offset[:, None], out=index)
+        flat = nxt.reshape(-1)
+        flat.take(index, out=v0, mode="clip")  # in range: "clip" only skips the check
+        flat[1:].take(index, out=v1, mode="clip")  # the right neighbour j + 1
+        np.subtract(v1, v0, out=v1)
+        np.multiply(v1, weight[k][:, None, None, :], out=v1)
+        np.add(v0, cost[k][:, None, None, :], out=v0)
+        np.add(v0, v1, out=v0)  # H (A, S, q, i)
+        value = values[k - 1]  # V_k
+        fresh = value[0]
+        fresh[...] = v0[0]  # NOP: S stays
+        bits = fresh.reshape(bit_shape)
+        for a in range(1, n_actions):
+            started = v0[a].reshape(bit_shape)[with_pump[a - 1]]
+            np.minimum(bits[without[a - 1]], started, out=bits[without[a - 1]])
+        np.minimum(fresh[None], v0[1:], out=value[1:])
+    return after
 
 
 @dataclass(frozen=True, eq=False)
@@ -612,92 +919,37 @@ def _solve(
     count = max(2, round((high - low) / config.level_step_m) + 1)
     grid = np.linspace(low, high, count)
     step = float(grid[1] - grid[0])
-    n_sets = 1 << (model.n_actions - 1)
     union, allowed = _masks(model)
     penalty = config.penalty
 
-    # --- block transitions from every grid level, all blocks at once
-    end, cost, outside, quality = _transitions(
-        model, grid[None, None, :], horizon.demand, horizon.price, horizon.valid, limits,
-        horizon.raise_m, horizon.lower_m,
-    )  # fmt: skip
+    table = _Table.of(model)
+
+    # --- block transitions from every grid level, all blocks at once (cached)
+    end, cost, outside, quality = _grid_transitions(table, grid, horizon, limits)
     cost = cost + penalty * outside
     left, weight = _interp_index(float(grid[0]), step, count, end)
 
     # --- backward pass: V[p, S, q, i]
     target = terminal_m + config.terminal_margin_m
     terminal = 100.0 * penalty * np.maximum(0.0, target - grid)
-    value = np.broadcast_to(terminal, (model.n_actions, n_sets, 2, count)).astype(np.float64)
-    k_blocks = horizon.blocks
-    after: list[NDArray[np.float64]] = [value] * k_blocks
-    a_index = np.arange(model.n_actions)[:, None, None, None]
-    s_index = union[:, :, None, None]
-    s_same = np.arange(n_sets)[None, :, None, None]
-    q_base = np.arange(2)[None, None, :, None]
-    # V[p] = min(best action that starts no second run, going on with p): the actions
-    # allowed from every p are NOP and the pumps not in S; p itself is allowed too.
-    fresh = allowed[:, 0, :][:, :, None, None]  # (a, S, 1, 1): a = NOP or a ∉ S
-    for k in range(k_blocks - 1, -1, -1):
-        nxt = _after_block(value, bool(horizon.day_end[k + 1]), penalty)
-        after[k] = nxt
-        q_next = q_base | quality[k][:, None, None, :]
-        i0 = left[k][:, None, None, :]
-        w = weight[k][:, None, None, :]
-        v0 = nxt[a_index, s_index, q_next, i0]
-        v1 = nxt[a_index, s_index, q_next, i0 + 1]
-        total = cost[k][:, None, None, :] + v0 + w * (v1 - v0)  # (a, S, q, i)
-        best_fresh = np.where(fresh, total, np.inf).min(axis=0)  # (S, q, i)
-        # going on with p is no start: S stays (the same as S ∪ {p} unless p ran on over
-        # midnight, when it may still be stopped and started once today)
-        g0 = nxt[a_index, s_same, q_next, i0]
-        g1 = nxt[a_index, s_same, q_next, i0 + 1]
-        going_on = cost[k][:, None, None, :] + g0 + w * (g1 - g0)
-        value = np.minimum(best_fresh[None], going_on)  # (p, S, q, i)
-        value[0] = best_fresh
+    after = _backward(terminal, cost, left, weight, quality, horizon.day_end, penalty)
 
-    # --- forward pass from the true start level
-    h = state.level_m
-    p, used, met = state.previous, state.used_mask, state.quality_met
-    actions = np.zeros(len(demand), dtype=np.int64)
-    objective = 0.0
-    outside_steps = 0
-    missed = 0
-    for k in range(k_blocks):
-        e_k, c_k, o_k, q_k = _transitions(
-            model,
-            np.array([[[h]]]),
-            horizon.demand[k : k + 1],
-            horizon.price[k : k + 1],
-            horizon.valid[k : k + 1],
-            limits,
-            horizon.raise_m[k : k + 1],
-            horizon.lower_m[k : k + 1],
-        )
-        ends, costs, outs, quals = e_k[0, :, 0], c_k[0, :, 0], o_k[0, :, 0], q_k[0, :, 0]
-        i0k, wk = _interp_index(float(grid[0]), step, count, ends)
-        q_next_k = np.where(quals, 1, int(met))
-        nxt = after[k]
-        a_all = np.arange(model.n_actions)
-        s_all = union[:, used].copy()
-        s_all[p] = used  # going on with the running pump is no new start
-        v0k = nxt[a_all, s_all, q_next_k, i0k]
-        v1k = nxt[a_all, s_all, q_next_k, i0k + 1]
-        scores = costs + penalty * outs + v0k + wk * (v1k - v0k)
-        scores = np.where(allowed[:, p, used], scores, np.inf)
-        a = int(np.argmin(scores))
-        if k == 0:
-            objective = float(scores[a])
-        actions[horizon.edges[k] : horizon.edges[k + 1]] = a
-        outside_steps += round(float(outs[a]))
-        h, met, used, p = float(ends[a]), met or bool(quals[a]), int(s_all[a]), a
-        if horizon.day_end[k + 1]:
-            missed += not met
-            used, met = 0, False
+    # --- forward pass from the true start level, then the polish
+    actions, objective, outside_steps, missed = _forward(
+        table, state, horizon, limits, after, grid, union, allowed, penalty
+    )
+    del after
+    trajectory: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
     if config.polish_rounds and outside_steps == 0 and missed == 0:
-        actions = _polish(model, state, actions, demand, horizon, limits, target, config)
+        actions, *polished = _polish(
+            model, table, state, actions, demand, horizon, limits, target, config
+        )
+        trajectory = (polished[0], polished[1])
     solve_seconds = clock.perf_counter() - t0
 
-    levels, power = model.integrate(state.level_m, actions, demand, per_step=True)
+    if trajectory is None:
+        trajectory = model.integrate(state.level_m, actions, demand, per_step=True)
+    levels, power = trajectory
     energy = power * (model.step_seconds / 3600.0)
     return Plan(
         times=horizon.times,
@@ -713,6 +965,107 @@ def _solve(
         terminal_level_m=terminal_m,
         solve_seconds=solve_seconds,
     )
+
+
+def _forward(
+    table: _Table,
+    state: CheckedState,
+    horizon: _Horizon,
+    limits: _Limits,
+    after: list[NDArray[np.float64]],
+    grid: NDArray[np.float64],
+    union: NDArray[np.int64],
+    allowed: NDArray[np.bool_],
+    penalty: float,
+) -> tuple[NDArray[np.int64], float, int, int]:
+    r"""The forward pass from the true start level (off the grid).
+
+    At each block every action is integrated from the model's continuous level with
+    :func:`_pump_block`'s operations in Python floats (IEEE doubles: the same bits, without
+    numpy's per-call cost on five values), and the allowed action of least
+    :math:`(c_k + M\,o_k + \tilde V_0) + w\,(\tilde V_1 - \tilde V_0)` is taken (the first on
+    a tie). Returns the actions per step, the start state's value, the steps outside the
+    band and the operating days that miss the quality condition.
+    """
+    n_actions = table.flow.shape[0]
+    flows, flow_slopes = table.flow.tolist(), table.flow_slope.tolist()
+    powers, power_slopes = table.power.tolist(), table.power_slope.tolist()
+    start, step, top = table.start, table.step, table.top
+    scale, lowest, highest = table.scale, table.low, table.high
+    grid_start, grid_step = float(grid[0]), float(grid[1] - grid[0])
+    grid_top, grid_last = len(grid) - 1.0, len(grid) - 2
+    quality_m = limits.quality_m
+    unions, allowed_list = union.tolist(), allowed.tolist()
+    lengths = np.diff(horizon.edges).tolist()
+    h, p, used, met = state.level_m, state.previous, state.used_mask, state.quality_met
+    actions = np.zeros(int(horizon.edges[-1]), dtype=np.int64)
+    objective = 0.0
+    outside_steps = missed = 0
+    for k in range(horizon.blocks):
+        m = lengths[k]
+        demand = horizon.demand[k, :m].tolist()
+        priced = (horizon.price[k, :m] * table.hours).tolist()
+        floor = (limits.low_m + horizon.raise_m[k, :m]).tolist()
+        ceiling = (limits.high_m - horizon.lower_m[k, :m]).tolist()
+        nxt = after[k]
+        best, best_score = -1, math.inf
+        best_end, best_quality, best_outside = h, False, 0
+        for a in range(n_actions):
+            if not allowed_list[a][p][used]:
+                continue
+            flow, flow_slope = flows[a], flow_slopes[a]
+            power, power_slope = powers[a], power_slopes[a]
+            level, cost, outside, quality = h, 0.0, 0, False
+            for t in range(m):
+                position = (level - start) / step
+                if position < 0.0:
+                    position = 0.0
+                elif position > top:
+                    position = top
+                j = int(position)  # no min: see _Table
+                position -= j
+                q = flow[j] + position * flow_slope[j]
+                watts = power[j] + position * power_slope[j]
+                end = level + (q - demand[t]) * scale
+                if end < lowest:
+                    end = lowest
+                elif end > highest:
+                    end = highest
+                cost += priced[t] * watts
+                low, high = (level, end) if level <= end else (end, level)
+                if low < floor[t] or high > ceiling[t]:
+                    outside += 1
+                if low < quality_m:
+                    quality = True
+                level = end
+            # Ṽ at the end level, interpolated (_interp_index)
+            position = (level - grid_start) / grid_step
+            if position < 0.0:
+                position = 0.0
+            elif position > grid_top:
+                position = grid_top
+            j = int(position)
+            if j > grid_last:
+                j = grid_last
+            weight = position - j
+            s = used if a == p else unions[a][used]  # going on is no new start
+            flag = 1 if quality else int(met)
+            v0 = float(nxt[a, s, flag, j])
+            v1 = float(nxt[a, s, flag, j + 1])
+            score = ((cost + penalty * float(outside)) + v0) + weight * (v1 - v0)
+            if score < best_score:
+                best, best_score = a, score
+                best_end, best_quality, best_outside = level, quality, outside
+        if k == 0:
+            objective = best_score
+        actions[horizon.edges[k] : horizon.edges[k + 1]] = best
+        outside_steps += best_outside
+        used = used if best == p else unions[best][used]
+        h, met, p = best_end, met or best_quality, best
+        if horizon.day_end[k + 1]:
+            missed += not met
+            used, met = 0, False
+    return actions, objective, outside_steps, missed
 
 
 def _model_feasible(
@@ -739,8 +1092,56 @@ def _model_feasible(
     return result
 
 
+def _integrate_rows(
+    table: _Table,
+    level_m: float,
+    actions: NDArray[np.int64],
+    demand: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    r""":meth:`PumpModel.integrate` of the schedules ``actions`` ``(C, T)`` from one level
+    (per step), the same operations: levels ``(C, T + 1)`` (m) and power ``(C, T)`` (kW).
+
+    Only the flow enters the recursion :math:`h_{t+1} = \mathrm{clip}(h_t + (Q_{a_t}(h_t)
+    - d_t)\,\Delta t / A, h_{min}, h_{max})`, so the loop over the steps looks up the flow
+    alone; the power :math:`P_{a_t}(h_t)` of all steps is looked up afterwards at once.
+    """
+    rows, steps = actions.shape
+    n = table.flow.shape[1]
+    offsets = np.ascontiguousarray(actions.T) * n  # (T, C): a·n, the row of the flat table
+    flow, flow_slope = table.flow.ravel(), table.flow_slope.ravel()
+    levels = np.empty((steps + 1, rows))
+    levels[0] = level_m
+    position, f0, slope = np.empty(rows), np.empty(rows), np.empty(rows)
+    left = np.empty(rows, dtype=np.int64)
+    for t in range(steps):
+        h, after = levels[t], levels[t + 1]
+        table.position(h, position)
+        left[...] = position
+        np.subtract(position, left, out=position)
+        np.add(left, offsets[t], out=left)
+        flow.take(left, out=f0, mode="clip")  # in range: "clip" only skips the check
+        flow_slope.take(left, out=slope, mode="clip")
+        np.multiply(position, slope, out=slope)
+        np.add(f0, slope, out=f0)
+        np.subtract(f0, demand[t], out=f0)
+        np.multiply(f0, table.scale, out=f0)
+        np.add(h, f0, out=after)
+        np.maximum(after, table.low, out=after)
+        np.minimum(after, table.high, out=after)
+    # P_{a_t}(h_t) for every step at once
+    position_all = np.empty((steps, rows))
+    table.position(levels[:-1], position_all)
+    index = position_all.astype(np.int64)
+    np.subtract(position_all, index, out=position_all)
+    index += offsets
+    power = table.power.ravel().take(index, mode="clip")
+    power += position_all * table.power_slope.ravel().take(index, mode="clip")
+    return levels.T, power.T
+
+
 def _polish(
     model: PumpModel,
+    table: _Table,
     state: CheckedState,
     actions: NDArray[np.int64],
     demand: NDArray[np.float64],
@@ -748,23 +1149,29 @@ def _polish(
     limits: _Limits,
     target_m: float,
     config: OptimumConfig,
-) -> NDArray[np.int64]:
+) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
     """Shorten pump runs at either end, one engine step at a time, while the model keeps
     every constraint: a local search at the engine's resolution after the block DP.
 
     Each round tries every trim of up to one decision block at the start or the end of
-    each pump run (all candidates integrated at once) and keeps the cheapest feasible
-    one. Trimming only removes pumping, so it starts no pump and the objective only falls;
-    the running pump at the horizon's start is not cut at its start (that would make its
-    later start a second one).
+    each pump run and keeps the cheapest feasible one (the first of equals). Trimming only
+    removes pumping, so it starts no pump and the objective only falls; the running pump at
+    the horizon's start is not cut at its start (that would make its later start a second
+    one). A candidate equals the schedule before its first trimmed step, so the candidates
+    are integrated together (:func:`_integrate_rows`) from the earliest of those steps on,
+    the schedule's own levels and power before it. Returns the schedule with its model
+    levels ``(n + 1,)`` and power ``(n,)``.
     """
     per_block = config.decision_minutes * 60 // model.step_seconds
     hours = model.step_seconds / 3600.0
+    n = len(actions)
+    levels, power = model.integrate(state.level_m, actions, demand, per_step=True)
     for _ in range(config.polish_rounds):
         change = np.flatnonzero(np.diff(actions)) + 1
         starts = np.concatenate(([0], change))
-        stops = np.concatenate((change, [len(actions)]))
+        stops = np.concatenate((change, [n]))
         candidates = []
+        first = n
         for a, b in zip(starts.tolist(), stops.tolist(), strict=True):
             if actions[a] == 0:
                 continue
@@ -772,21 +1179,31 @@ def _polish(
                 end_cut = actions.copy()
                 end_cut[b - m : b] = 0
                 candidates.append(end_cut)
+                first = min(first, b - m)
                 if m < b - a and not (a == 0 and actions[0] == state.previous):
                     start_cut = actions.copy()
                     start_cut[a : a + m] = 0
                     candidates.append(start_cut)
+                    first = min(first, a)
         if not candidates:
             break
         batch = np.stack(candidates)
-        levels, power = model.integrate(state.level_m, batch, demand, per_step=True)
-        value = (power * horizon.step_price).sum(axis=1) * hours
-        value[~_model_feasible(levels, state, horizon, limits, target_m)] = np.inf
+        tail_levels, tail_power = _integrate_rows(
+            table, float(levels[first]), batch[:, first:], demand[first:]
+        )
+        all_levels = np.empty((len(batch), n + 1))
+        all_levels[:, :first] = levels[:first]
+        all_levels[:, first:] = tail_levels
+        all_power = np.empty((len(batch), n))
+        all_power[:, :first] = power[:first]
+        all_power[:, first:] = tail_power
+        value = (all_power * horizon.step_price).sum(axis=1) * hours
+        value[~_model_feasible(all_levels, state, horizon, limits, target_m)] = np.inf
         best = int(np.argmin(value))
         if not np.isfinite(value[best]):
             break
-        actions = batch[best]
-    return actions
+        actions, levels, power = batch[best], all_levels[best], all_power[best]
+    return actions, levels, power
 
 
 # ---------------------------------------------------------------------- re-simulation
