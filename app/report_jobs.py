@@ -2,8 +2,10 @@
 
 :func:`submit_report` refuses, before a row is written, what would make the job fail at
 once: an unknown data set, a period without a complete day, more days than it holds, an
-unknown policy, two policies of one name, an ``mpc`` whose forecaster is not ready or
-whose period has no demand history. :func:`build_report` is what a worker runs:
+unknown policy (or one whose file is missing or not a policy), two policies of one name,
+an ``mpc`` whose forecaster is not ready or whose period has no demand history, a price
+series that does not cover the days the report prices (:func:`_check_tariff_covers`).
+:func:`build_report` is what a worker runs:
 :func:`policies.catalog.evaluate_spec` for each policy, the optimum if asked
 (:func:`policies.catalog.evaluate_optimum`), then :func:`app.reports.write_report` into
 ``<data dir>/reports/<id>/`` (``report.json``, ``report.html``, ``charts/``), written
@@ -18,13 +20,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import pandas as pd
 from sqlalchemy.orm import Session
 
 from app import crud
 from app.artifacts import json_safe
 from app.dataset_jobs import forecaster_status, read_registered_dataset
 from app.errors import ConflictError, FieldError, NotFoundError
-from app.jobs import append_log
+from app.jobs import append_log, path_redactor
 from app.models import DataSet, Report
 from app.reports import PolicyResult, write_report
 from app.schemas_planning import ReportCreate
@@ -38,9 +42,12 @@ from policies.catalog import (
     evaluate_spec,
 )
 from policies.evaluation import RECORDED, EvalConfig
-from policies.mpc import is_mpc_spec, mpc_options
+from policies.mpc import MPCConfig, is_mpc_spec, mpc_options
+from simulator.dataset import DATA_FILE
+from simulator.env import complete_day_starts
 from simulator.errors import InputError
 from simulator.files import file_sha256
+from simulator.problem import ProblemConfig
 
 __all__ = [
     "REPORTS_DIR",
@@ -125,6 +132,46 @@ def _check_prerequisites(
             )
 
 
+def _check_tariff_covers(folder: Path, request: ReportCreate, specs: list[str]) -> None:
+    """A price series must price every minute the report's evaluations price: each
+    evaluated day (the period's first ``days`` complete days, as
+    :class:`~simulator.env.DayEpisodes` finds them in the set's file ``folder``) and, for
+    an ``mpc`` that minimises the tariff, what the day's last plan looks ahead to
+    (:meth:`policies.mpc.MPCPolicy.horizon_steps`: ``horizon_hours``, then on to the next
+    midnight); 422 on ``tariff``. A flat or time-of-use tariff prices every hour."""
+    tariff = request.checked_tariff()
+    if tariff is None or tariff.week_eur_kwh is not None:
+        return
+    problem = ProblemConfig()
+    try:
+        frame = pd.read_parquet(folder / DATA_FILE, columns=["timestamp", "split"])
+    except (OSError, ValueError) as exc:
+        raise FieldError("dataset_id", f"dataset_id: the data set's {DATA_FILE}: {exc}") from exc
+    split = None if request.period == "all" else request.period
+    starts = complete_day_starts(frame, split, problem)[: request.days]
+    times = pd.DatetimeIndex(frame["timestamp"])
+    days = pd.DatetimeIndex([times[k] for k in starts])
+    if days.empty:  # refused before as a period without a complete day
+        return
+    unshielded = [spec.removeprefix(SHIELD_PREFIX).strip() for spec in specs]
+    planning = any(is_mpc_spec(s) and "flat" not in mpc_options(s) for s in unshielded)
+    span = pd.Timedelta(days=1)
+    if planning:  # a plan made at the day's last step, as MPCPolicy.horizon_steps ends it
+        last = days[0] + span - pd.Timedelta(seconds=problem.step_seconds)
+        end = (last + pd.Timedelta(hours=MPCConfig().horizon_hours)).normalize() + span
+        span = end - days[0]
+    offsets = pd.to_timedelta(np.arange(int(span / pd.Timedelta(hours=1))), unit="h")
+    hours = pd.DatetimeIndex(np.unique((days.values[:, None] + offsets.values).ravel()))
+    try:
+        tariff.prices_eur_kwh(hours)
+    except InputError as exc:
+        first, last_day = f"{days[0]:%Y-%m-%d}", f"{days[-1]:%Y-%m-%d}"
+        what = f"the {request.period} period's evaluated days, {first} … {last_day}"
+        if planning:
+            what += f", and the {span.days - 1} day(s) after each that mpc plans over"
+        raise FieldError("tariff", f"tariff: {exc}; the report prices {what}") from exc
+
+
 def _available_days(dataset: DataSet, period: str) -> int:
     counts = dataset.days_per_split
     return int(sum(counts.values())) if period == "all" else int(counts.get(period, 0))
@@ -151,14 +198,16 @@ def submit_report(session: Session, settings: Settings, request: ReportCreate) -
         )
     specs = _specs(session, settings, request)
     _check_prerequisites(session, settings, dataset, request.period, specs)
+    folder = settings.resolve(dataset.path)
     session.commit()  # loading the artifacts takes a while: not under SQLite's write lock
+    redact = path_redactor(settings.data_dir)  # the server's paths, as a job's log has them
     names: dict[str, int] = {}
     for i, spec in enumerate(specs):
         field = f"policies.{i}"
         try:
             name = describe_policy(spec).name
         except InputError as exc:
-            raise FieldError(field, f"{field}: {exc}") from exc
+            raise FieldError(field, redact(f"{field}: {exc}")) from exc
         if name in names:
             raise FieldError(
                 field,
@@ -166,6 +215,7 @@ def submit_report(session: Session, settings: Settings, request: ReportCreate) -
                 f"policies.{names[name]}: a report compares policies of distinct names",
             )
         names[name] = i
+    _check_tariff_covers(folder, request, specs)
     steps = len(request.policies) + (1 if request.optimum else 0)
     row = Report(
         id=crud.new_id(),
