@@ -474,7 +474,7 @@ def _pump_block(
     floor: NDArray[np.float64],
     ceiling: NDArray[np.float64],
     quality_m: float,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.uint16], NDArray[np.bool_]]:
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[Any], NDArray[np.bool_]]:
     r"""One action held over blocks of ``m`` steps from every level of ``level_m`` ``(L,)``.
 
     ``demand`` (m³/h), ``priced_hours`` (:math:`\pi_t \Delta t`, h), ``floor`` and
@@ -486,29 +486,43 @@ def _pump_block(
         h_{t+1} = \mathrm{clip}\bigl(h_t + (Q_a(h_t) - d_t)\,\Delta t / A,\ h_{min}, h_{max}\bigr),
         \quad c \mathrel{+}= \pi_t \Delta t\, P_a(h_t),
 
-    a step is outside if :math:`\min(h_t, h_{t+1})` < floor or :math:`\max(h_t, h_{t+1})`
-    > ceiling, and the quality level is reached if :math:`\min(h_t, h_{t+1}) < h_{qual}`.
-    Returns the end level, the priced energy, the steps outside and the quality flag,
-    each ``(B, L)``.
+    with :math:`Q_a, P_a` looked up as :class:`_Table` says (:math:`\lfloor p \rfloor` by
+    ``trunc``, so that :math:`w = p - \lfloor p \rfloor` is a difference of doubles, as in
+    :meth:`PumpModel.lookup`). Step t is outside if :math:`\min(h_t, h_{t+1})` < floor or
+    :math:`\max(h_t, h_{t+1})` > ceiling; with the same floor and ceiling at every step
+    (no band) that is :math:`o_t \lor o_{t+1}` for the point flags
+    :math:`o_t = [h_t < \text{floor}] \lor [h_t > \text{ceiling}]`. The quality level is
+    reached iff :math:`\min_t h_t < h_{qual}`. Returns the end level, the priced energy,
+    the steps outside and the quality flag, each ``(B, L)``.
     """
     blocks, steps = demand.shape
     shape = (blocks, len(level_m))
     h = np.empty(shape)
     h[...] = level_m
-    after, position, f0, slope, p0 = (np.empty(shape) for _ in range(5))
-    low, high = np.empty(shape), np.empty(shape)
+    after, position, whole, f0, slope, p0 = (np.empty(shape) for _ in range(6))
+    small = np.empty(shape, dtype=np.int32)
     left = np.empty(shape, dtype=np.int64)
     cost = np.zeros(shape)
-    outside = np.zeros(shape, dtype=np.uint16)
-    quality = np.zeros(shape, dtype=bool)
-    below, above = np.empty(shape, dtype=bool), np.empty(shape, dtype=bool)
+    outside = np.zeros(shape, dtype=np.uint8 if steps < 256 else np.uint16)
+    lowest = h.copy()
+    flags, step_out, scratch = (np.empty(shape, dtype=bool) for _ in range(3))
+    flat_band = floor.min() == floor.max() and ceiling.min() == ceiling.max()
+    if flat_band:
+        bottom, top = float(floor[0, 0]), float(ceiling[0, 0])
+        np.less(h, bottom, out=flags)
+        np.greater(h, top, out=scratch)
+        np.logical_or(flags, scratch, out=flags)  # o_0
+    else:
+        low, high = np.empty(shape), np.empty(shape)
     flow, flow_slope = table.flow[action], table.flow_slope[action]
     power, power_slope = table.power[action], table.power_slope[action]
     for t in range(steps):
         # Q_a(h), P_a(h): PumpModel.lookup
         table.position(h, position)
-        left[...] = position  # ⌊p⌋ (p ≥ 0)
-        np.subtract(position, left, out=position)  # w
+        np.trunc(position, out=whole)  # ⌊p⌋ (p ≥ 0)
+        small[...] = whole  # to int32 and on (a faster conversion than to int64)
+        left[...] = small
+        np.subtract(position, whole, out=position)  # w
         flow.take(left, out=f0, mode="clip")  # in range: "clip" only skips the check
         flow_slope.take(left, out=slope, mode="clip")
         np.multiply(position, slope, out=slope)
@@ -525,16 +539,23 @@ def _pump_block(
         np.minimum(after, table.high, out=after)
         np.multiply(p0, priced_hours[:, t, None], out=p0)
         np.add(cost, p0, out=cost)
-        np.minimum(h, after, out=low)
-        np.maximum(h, after, out=high)
-        np.less(low, floor[:, t, None], out=below)
-        np.greater(high, ceiling[:, t, None], out=above)
-        np.logical_or(below, above, out=below)
-        np.add(outside, below, out=outside, casting="unsafe")
-        np.less(low, quality_m, out=below)
-        np.logical_or(quality, below, out=quality)
+        # outside and quality
+        if flat_band:
+            np.less(after, bottom, out=step_out)
+            np.greater(after, top, out=scratch)
+            np.logical_or(step_out, scratch, out=scratch)  # o_{t+1}
+            np.logical_or(flags, scratch, out=step_out)
+            flags, scratch = scratch, flags
+        else:
+            np.minimum(h, after, out=low)
+            np.maximum(h, after, out=high)
+            np.less(low, floor[:, t, None], out=step_out)
+            np.greater(high, ceiling[:, t, None], out=scratch)
+            np.logical_or(step_out, scratch, out=step_out)
+        np.add(outside, step_out.view(np.uint8), out=outside)
+        np.minimum(lowest, after, out=lowest)
         h, after = after, h
-    return h, cost, outside, quality
+    return h, cost, outside, lowest < quality_m
 
 
 def _idle_block(
@@ -544,7 +565,7 @@ def _idle_block(
     floor: NDArray[np.float64],
     ceiling: NDArray[np.float64],
     quality_m: float,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.uint16], NDArray[np.bool_]]:
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[Any], NDArray[np.bool_]]:
     r""":func:`_pump_block` for NOP when the table's NOP row is zero (no flow, no power).
 
     Then :math:`Q_0 = P_0 = 0` exactly, the energy is 0, and with a demand ≥ 0 the level
@@ -557,15 +578,16 @@ def _idle_block(
     h = np.empty(shape)
     h[...] = level_m
     fall = (0.0 - demand) * table.scale  # (B, m): Q = 0 exactly
-    outside = np.zeros(shape, dtype=np.uint16)
+    outside = np.zeros(shape, dtype=np.uint8 if steps < 256 else np.uint16)
     below, above = np.empty(shape, dtype=bool), np.empty(shape, dtype=bool)
+    flat_band = floor.min() == floor.max() and ceiling.min() == ceiling.max()
     for t in range(steps):
-        np.greater(h, ceiling[:, t, None], out=above)
+        np.greater(h, ceiling[0, 0] if flat_band else ceiling[:, t, None], out=above)
         np.add(h, fall[:, t, None], out=h)
         np.maximum(h, table.low, out=h)
-        np.less(h, floor[:, t, None], out=below)
+        np.less(h, floor[0, 0] if flat_band else floor[:, t, None], out=below)
         np.logical_or(below, above, out=below)
-        np.add(outside, below, out=outside, casting="unsafe")
+        np.add(outside, below.view(np.uint8), out=outside)
     return h, np.zeros(shape), outside, h < quality_m
 
 
@@ -678,6 +700,46 @@ def _after_block(value: NDArray[np.float64], midnight: bool, penalty: float) -> 
     return result
 
 
+@dataclass(frozen=True)
+class _States:
+    """The (S, q) states of the backward pass at a block: the sets ``S = fixed ∪ T`` for
+    every T over the ``free`` bits (pump a is bit a − 1), and the quality flags ``flags``.
+
+    :meth:`view` shows them in a ``(A, 2^P, 2, L)`` array as a strided view
+    ``(A, 2, …, 2, len(flags), L)``, one axis of 2 per free bit (the highest first), so
+    that the sets without and with a free pump are two views of it.
+    """
+
+    fixed: int
+    free: tuple[int, ...]
+    flags: tuple[int, ...]
+
+    @classmethod
+    def of(cls, pumps: int, fixed: int = 0, quality_met: bool = False) -> _States:
+        free = tuple(b for b in range(pumps) if not fixed >> b & 1)
+        return cls(fixed, free, (1,) if quality_met else (0, 1))
+
+    def sets(self) -> NDArray[np.int64]:
+        """The sets in the order of the view's axes (C order)."""
+        result = np.full(1 << len(self.free), self.fixed, dtype=np.int64)
+        for r, b in enumerate(self.free):  # free bit r of the index is pump bit b
+            result |= ((np.arange(len(result)) >> r) & 1) << b
+        return result
+
+    def view(self, value: NDArray[np.float64], pumps: int) -> NDArray[np.float64]:
+        n_actions, count = value.shape[0], value.shape[-1]
+        bits = value.reshape((n_actions,) + (2,) * pumps + (2, count))
+        select: list[int | slice] = [slice(None)]
+        select += [slice(None) if b in self.free else 1 for b in range(pumps - 1, -1, -1)]
+        select += [slice(self.flags[0], None), slice(None)]
+        result: NDArray[np.float64] = bits[tuple(select)]
+        return result
+
+    def axis(self, pump_bit: int) -> int:
+        """The axis of a free pump bit in :meth:`view` (without the action axis)."""
+        return len(self.free) - 1 - self.free.index(pump_bit)
+
+
 def _backward(
     terminal: NDArray[np.float64],
     cost: NDArray[np.float64],
@@ -686,6 +748,7 @@ def _backward(
     quality: NDArray[np.bool_],
     day_end: NDArray[np.bool_],
     penalty: float,
+    first_day: _States | None = None,
 ) -> list[NDArray[np.float64]]:
     r"""The backward pass: :math:`\tilde V_{k+1}` ``(A, 2^P, 2, L)`` of every block k.
 
@@ -713,32 +776,54 @@ def _backward(
     evaluation (the same bits). Pump a is bit a − 1 of S: with the set axis seen as P axes
     of 2, the sets without pump a and the sets with it are two strided views, so the
     minimum over the pumps that may start is P in-place minima without a gather.
+
+    Until the first midnight only the states reachable from the start are computed:
+    ``first_day`` (the sets that contain the pumps used so far, and q = 1 once the
+    quality condition is met); they need no others, and the forward pass reads no others
+    (the rest of those blocks' arrays is left unset). After it, every state.
     """
     k_blocks, n_actions, count = cost.shape
     pumps = n_actions - 1
     n_sets = 1 << pumps
     shape = (n_actions, n_sets, 2, count)
+    midnights = np.flatnonzero(day_end[1:]) + 1
+    first_blocks = int(midnights[0]) if len(midnights) else k_blocks
+    every = _States.of(pumps)
     # V_K..V_1 in one array (≥ 4 MB: numpy asks the kernel for huge pages); V_0 is not
     # needed, the forward pass starts from Ṽ_1.
     values = np.empty((k_blocks, *shape))
     values[-1] = terminal
     after: list[NDArray[np.float64]] = [values[-1]] * k_blocks
-    # flat offset of (a, S, q, i) in a C-ordered (A, 2^P, 2, L) array
-    rows = np.arange(n_actions)[:, None] * n_sets + np.arange(n_sets)[None, :]  # (A, S)
-    base = (rows * (2 * count))[:, :, None, None]  # (A, S, 1, 1)
-    q_base = np.arange(2)[None, :, None]  # (1, 2, 1)
-    bit_shape = (2,) * pumps + (2 * count,)  # S = Σ_b bit_b 2^b: bit b on axis P − 1 − b
-    without = [(slice(None),) * (pumps - a) + (0,) for a in range(1, n_actions)]
-    with_pump = [(slice(None),) * (pumps - a) + (1,) for a in range(1, n_actions)]
-    v0, v1 = np.empty(shape), np.empty(shape)
-    index = np.empty(shape, dtype=np.int64)
+    plans: dict[_States, tuple[Any, ...]] = {}
+
+    def plan(states: _States) -> tuple[Any, ...]:
+        """Index bases, bit views and buffers of a set of states."""
+        if states not in plans:
+            sets = states.sets()
+            flags = np.array(states.flags)
+            rows = np.arange(n_actions)[:, None] * n_sets + sets[None, :]  # (A, S)
+            base = (rows * (2 * count))[:, :, None, None]  # (A, S, 1, 1)
+            sub = (n_actions, len(sets), len(flags), count)
+            bit_shape = (2,) * len(states.free) + (len(flags), count)
+            starts = []
+            for a in range(1, n_actions):
+                if a - 1 in states.free:
+                    axis = states.axis(a - 1)
+                    no = (slice(None),) * axis + (0,)
+                    starts.append((a, no, (slice(None),) * axis + (1,)))
+            buffers = (np.empty(sub), np.empty(sub), np.empty(sub, dtype=np.int64))
+            plans[states] = (base, flags[None, :, None], bit_shape, starts, buffers)
+        return plans[states]
+
     for k in range(k_blocks - 1, -1, -1):
         # values[k] holds V_{k+1}
         nxt = np.ascontiguousarray(_after_block(values[k], bool(day_end[k + 1]), penalty))
         after[k] = nxt
         if k == 0:
             break
-        offset = (q_base | quality[k][:, None, :]) * count + left[k][:, None, :]  # (A, 2, L)
+        states = first_day if first_day is not None and k < first_blocks else every
+        base, flags, bit_shape, starts, (v0, v1, index) = plan(states)
+        offset = (flags | quality[k][:, None, :]) * count + left[k][:, None, :]  # (A, q, L)
         np.add(base, offset[:, None], out=index)
         flat = nxt.reshape(-1)
         flat.take(index, out=v0, mode="clip")  # in range: "clip" only skips the check
@@ -747,14 +832,13 @@ def _backward(
         np.multiply(v1, weight[k][:, None, None, :], out=v1)
         np.add(v0, cost[k][:, None, None, :], out=v0)
         np.add(v0, v1, out=v0)  # H (A, S, q, i)
-        value = values[k - 1]  # V_k
+        held = v0.reshape((n_actions, *bit_shape))
+        value = states.view(values[k - 1], pumps)  # V_k on these states
         fresh = value[0]
-        fresh[...] = v0[0]  # NOP: S stays
-        bits = fresh.reshape(bit_shape)
-        for a in range(1, n_actions):
-            started = v0[a].reshape(bit_shape)[with_pump[a - 1]]
-            np.minimum(bits[without[a - 1]], started, out=bits[without[a - 1]])
-        np.minimum(fresh[None], v0[1:], out=value[1:])
+        fresh[...] = held[0]  # NOP: S stays
+        for a, without, with_pump in starts:
+            np.minimum(fresh[without], held[a][with_pump], out=fresh[without])
+        np.minimum(fresh[None], held[1:], out=value[1:])
     return after
 
 
@@ -932,7 +1016,8 @@ def _solve(
     # --- backward pass: V[p, S, q, i]
     target = terminal_m + config.terminal_margin_m
     terminal = 100.0 * penalty * np.maximum(0.0, target - grid)
-    after = _backward(terminal, cost, left, weight, quality, horizon.day_end, penalty)
+    first_day = _States.of(model.n_actions - 1, state.used_mask, state.quality_met)
+    after = _backward(terminal, cost, left, weight, quality, horizon.day_end, penalty, first_day)
 
     # --- forward pass from the true start level, then the polish
     actions, objective, outside_steps, missed = _forward(
@@ -1104,6 +1189,9 @@ def _integrate_rows(
     Only the flow enters the recursion :math:`h_{t+1} = \mathrm{clip}(h_t + (Q_{a_t}(h_t)
     - d_t)\,\Delta t / A, h_{min}, h_{max})`, so the loop over the steps looks up the flow
     alone; the power :math:`P_{a_t}(h_t)` of all steps is looked up afterwards at once.
+    The loop first runs without the clip: if no level left :math:`[h_{min}, h_{max}]`
+    the clip would have changed nothing (the polish's candidates keep the tank well
+    inside); else it runs again with it.
     """
     rows, steps = actions.shape
     n = table.flow.shape[1]
@@ -1113,21 +1201,25 @@ def _integrate_rows(
     levels[0] = level_m
     position, f0, slope = np.empty(rows), np.empty(rows), np.empty(rows)
     left = np.empty(rows, dtype=np.int64)
-    for t in range(steps):
-        h, after = levels[t], levels[t + 1]
-        table.position(h, position)
-        left[...] = position
-        np.subtract(position, left, out=position)
-        np.add(left, offsets[t], out=left)
-        flow.take(left, out=f0, mode="clip")  # in range: "clip" only skips the check
-        flow_slope.take(left, out=slope, mode="clip")
-        np.multiply(position, slope, out=slope)
-        np.add(f0, slope, out=f0)
-        np.subtract(f0, demand[t], out=f0)
-        np.multiply(f0, table.scale, out=f0)
-        np.add(h, f0, out=after)
-        np.maximum(after, table.low, out=after)
-        np.minimum(after, table.high, out=after)
+    for clip in (False, True):
+        for t in range(steps):
+            h, after = levels[t], levels[t + 1]
+            table.position(h, position)
+            left[...] = position
+            np.subtract(position, left, out=position)
+            np.add(left, offsets[t], out=left)
+            flow.take(left, out=f0, mode="clip")  # in range: "clip" only skips the check
+            flow_slope.take(left, out=slope, mode="clip")
+            np.multiply(position, slope, out=slope)
+            np.add(f0, slope, out=f0)
+            np.subtract(f0, demand[t], out=f0)
+            np.multiply(f0, table.scale, out=f0)
+            np.add(h, f0, out=after)
+            if clip:
+                np.maximum(after, table.low, out=after)
+                np.minimum(after, table.high, out=after)
+        if clip or (levels.min() >= table.low and levels.max() <= table.high):
+            break
     # P_{a_t}(h_t) for every step at once
     position_all = np.empty((steps, rows))
     table.position(levels[:-1], position_all)
