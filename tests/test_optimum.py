@@ -3,13 +3,19 @@ in EPANET against the operators' record, the tariff, a horizon from a state, bad
 
 import itertools
 import json
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import pandas as pd
 import pytest
+from numpy.typing import NDArray
 
+from policies import optimum
 from policies.evaluation import EvalConfig, evaluate, rollout
 from policies.optimum import (
+    Band,
+    DayOptimum,
     OptimumConfig,
     optimum_days,
     optimum_schedule,
@@ -18,6 +24,7 @@ from policies.optimum import (
 )
 from policies.pump_model import PlantState, PumpModel, pump_model
 from simulator.constraints import daily_constraints, pumps_on_from_actions
+from simulator.dataset import Dataset
 from simulator.env import DayEpisodes, EnvConfig
 from simulator.errors import InputError
 from simulator.problem import ProblemConfig
@@ -300,3 +307,218 @@ def test_bad_configurations_are_refused():
         OptimumConfig(decision_minutes=7)
     with pytest.raises(InputError, match="level_step_m"):
         OptimumConfig(level_step_m=0.0)
+
+
+# ---------------------------------------------------------------------- the fast DP's answers
+# Recorded with the implementation before issue 21's speed-up (commit 369fba5) on the
+# fixture's data: runs (start step, pump), EPANET energy (kWh), the DP's value and the end
+# level (m). The kernels, the cache, the pruned states and the polish must reproduce them.
+RECORDED_DAYS = {
+    0: (
+        [(0, "NOP"), (450, "NP3"), (495, "NOP"), (510, "NP2"), (1422, "NOP")],
+        3620.975248709913, 3638.0177583289405, 6.352867120508037,
+    ),
+    9: (
+        [(0, "NOP"), (465, "NP3"), (555, "NOP"), (585, "NP2"), (1436, "NOP")],
+        3531.5066214680214, 3547.0762834926604, 5.7058169518696005,
+    ),
+    27: (
+        [(0, "NOP"), (330, "NP3"), (660, "NOP"), (780, "NP2"), (1438, "NOP")],
+        3584.572231312748, 3607.466738200799, 5.44665008364705,
+    ),
+}  # fmt: skip
+
+
+def runs_of(actions: NDArray[np.int64], names: Sequence[str]) -> list[tuple[int, str]]:
+    change = np.flatnonzero(np.diff(actions)) + 1
+    return [(int(s), names[int(actions[s])]) for s in np.concatenate(([0], change))]
+
+
+def test_the_recorded_days_come_out_the_same(days: list[DayOptimum]) -> None:
+    chosen = {d.day: d for d in days if d.day in RECORDED_DAYS}
+    assert sorted(chosen) == sorted(RECORDED_DAYS)
+    for day, (runs, energy, value, end) in RECORDED_DAYS.items():
+        result = chosen[day]
+        assert runs_of(result.schedule.plan.actions, result.schedule.actions) == runs, day
+        assert result.energy_kwh == pytest.approx(energy, rel=1e-9, abs=0)
+        assert result.schedule.plan.objective == pytest.approx(value, rel=1e-9, abs=0)
+        assert result.end_level_m == pytest.approx(end, rel=1e-9, abs=0)
+
+
+def test_recorded_plans_from_mid_day_states(generated: Dataset) -> None:
+    # 13:07 with NP2 running and NP3 used (the first day's states are pruned to the sets
+    # that hold both), and with NP1 and NP2 used, the quality met, a band and a tariff.
+    frame = generated.frame
+    i = int(pd.DatetimeIndex(frame["timestamp"]).searchsorted(pd.Timestamp("2019-04-10T13:07")))
+    demand = frame["demand_m3h"].to_numpy()[i : i + 1440]
+    model = pump_model()
+    plan = plan_schedule(model, PlantState("2019-04-10T13:07", 6.2, "NP2", ("NP3",)), demand)
+    assert runs_of(plan.actions, model.actions) == [
+        (0, "NP2"), (322, "NOP"), (758, "NP2"), (1418, "NP3"), (1433, "NP4"),
+    ]  # fmt: skip
+    assert plan.energy_kwh == pytest.approx(3816.5644993594547, rel=1e-9, abs=0)
+    assert plan.objective == pytest.approx(3819.921616694108, rel=1e-9, abs=0)
+    assert plan.level_m[-1] == pytest.approx(6.201044067297109, rel=1e-9, abs=0)
+    state = PlantState("2019-04-10T13:07", 6.2, "NOP", ("NP1", "NP2"), True)
+    band = Band(np.linspace(0.0, 0.3, 1440), np.linspace(0.0, 0.2, 1440))
+    prices = [0.1] * 6 + [0.3] * 16 + [0.1] * 2
+    banded = plan_schedule(
+        model, state, demand, terminal_level_m=5.5, tariff_per_kwh=prices, band=band
+    )
+    assert runs_of(banded.actions, model.actions) == [
+        (0, "NOP"), (218, "NP3"), (653, "NP1"), (1013, "NOP"), (1298, "NP2"), (1433, "NOP"),
+    ]  # fmt: skip
+    assert banded.energy_kwh == pytest.approx(3888.5772843615705, rel=1e-9, abs=0)
+    assert banded.cost == pytest.approx(698.3957215905664, rel=1e-9, abs=0)
+    assert banded.objective == pytest.approx(700.117766820058, rel=1e-9, abs=0)
+
+
+def reference_transitions(
+    model: PumpModel, level: NDArray[np.float64], horizon: Any, limits: Any
+) -> tuple[NDArray[Any], ...]:
+    """The block transitions step by step on PumpModel.lookup, padded steps masked."""
+    k, width = horizon.demand.shape
+    actions = np.arange(model.n_actions)[None, :, None]
+    shape = (k, model.n_actions, len(level))
+    h = np.broadcast_to(level, shape).astype(float)
+    cost, outside, quality = np.zeros(shape), np.zeros(shape), np.zeros(shape, dtype=bool)
+    scale = model.step_seconds / (3600.0 * model.tank_area_m2)
+    for t in range(width):
+        v = horizon.valid[:, t, None, None]
+        flow, power = model.lookup(h, actions)
+        after = np.clip(
+            h + (flow - horizon.demand[:, t, None, None]) * (scale * v),
+            model.min_level_m, model.max_level_m,
+        )  # fmt: skip
+        low, high = np.minimum(h, after), np.maximum(h, after)
+        cost += (horizon.price[:, t, None, None] * (model.step_seconds / 3600.0)) * power * v
+        floor = limits.low_m + horizon.raise_m[:, t, None, None]
+        ceiling = limits.high_m - horizon.lower_m[:, t, None, None]
+        outside += ((low < floor) | (high > ceiling)) * v
+        quality |= (low < limits.quality_m) & (v > 0)
+        h = after
+    return h, cost, outside, quality
+
+
+@pytest.mark.parametrize("banded", [False, True])
+def test_the_block_kernels_are_the_step_by_step_recursion_bit_for_bit(
+    generated: Dataset, banded: bool
+) -> None:
+    # 13:07 to 13:07: a short first and last block; levels all over the tank, clipped at
+    # both ends; the NOP shortcut, the flat-band flags and the band's per-step limits.
+    model = pump_model()
+    frame = generated.frame
+    demand = 1.3 * frame["demand_m3h"].to_numpy()[787 : 787 + 1440]
+    band = Band(np.linspace(0.0, 0.4, 1440), np.linspace(0.3, 0.0, 1440)) if banded else None
+    config = OptimumConfig()
+    horizon = optimum._horizon(
+        pd.Timestamp("2019-04-01T13:07"), demand, 60, config, np.linspace(0.1, 0.3, 24), band
+    )
+    limits = optimum._Limits.of(model, config)
+    grid = np.linspace(0.0, 10.0, 101)
+    optimum.clear_transition_cache()
+    got = optimum._grid_transitions(optimum._Table.of(model), grid, horizon, limits)
+    want = reference_transitions(model, grid, horizon, limits)
+    for name, a, b in zip(("end", "cost", "outside", "quality"), got, want, strict=True):
+        assert np.array_equal(a, b), name
+    assert (want[0] == 0.0).any() and (want[0] == 10.0).any()  # the clip was exercised
+    assert want[2].any() and not want[2].all() and want[3].any() and not want[3].all()
+
+
+def reference_backward(
+    terminal: NDArray[np.float64],
+    cost: NDArray[np.float64],
+    left: NDArray[np.int64],
+    weight: NDArray[np.float64],
+    quality: NDArray[np.bool_],
+    day_end: NDArray[np.bool_],
+    penalty: float,
+    model: PumpModel,
+) -> list[NDArray[np.float64]]:
+    """The backward pass state by state on fancy indexing (every state)."""
+    union, allowed = optimum._masks(model)
+    n_sets = union.shape[1]
+    value = np.broadcast_to(terminal, (model.n_actions, n_sets, 2, len(terminal))).astype(float)
+    after = [value] * len(cost)
+    a_index = np.arange(model.n_actions)[:, None, None, None]
+    fresh = allowed[:, 0, :][:, :, None, None]
+    for k in range(len(cost) - 1, -1, -1):
+        nxt = optimum._after_block(value, bool(day_end[k + 1]), penalty)
+        after[k] = nxt
+        q_next = np.arange(2)[None, None, :, None] | quality[k][:, None, None, :]
+        i0, w = left[k][:, None, None, :], weight[k][:, None, None, :]
+        total = {}
+        for name, sets in (
+            ("start", union[:, :, None, None]),
+            ("go on", np.arange(n_sets)[None, :, None, None]),
+        ):
+            v0, v1 = nxt[a_index, sets, q_next, i0], nxt[a_index, sets, q_next, i0 + 1]
+            total[name] = cost[k][:, None, None, :] + v0 + w * (v1 - v0)
+        best = np.where(fresh, total["start"], np.inf).min(axis=0)
+        value = np.minimum(best[None], total["go on"])
+        value[0] = best
+    return after
+
+
+def test_the_backward_pass_is_the_state_by_state_recursion_bit_for_bit() -> None:
+    # Three pumps, ten blocks with a midnight after the sixth, random transitions; the
+    # first day's states pruned to the sets that hold pump 2, with the quality met.
+    grid = np.linspace(0.0, 10.0, 11)
+    flow, power = np.zeros((4, 11)), np.zeros((4, 11))
+    model = PumpModel(("NOP", "P1", "P2", "P3"), grid, flow, power, 1000.0, 0.0, 10.0, 60)
+    rng = np.random.default_rng(7)
+    k, a, n = 10, 4, 23
+    cost = rng.uniform(0.0, 50.0, (k, a, n))
+    left = rng.integers(0, n - 1, (k, a, n))
+    weight = rng.random((k, a, n))
+    quality = rng.random((k, a, n)) < 0.4
+    day_end = np.zeros(k + 1, dtype=bool)
+    day_end[[6, 10]] = True
+    terminal = rng.uniform(0.0, 100.0, n)
+    want = reference_backward(terminal, cost, left, weight, quality, day_end, 1e3, model)
+    full = optimum._backward(terminal, cost, left, weight, quality, day_end, 1e3)
+    assert all(np.array_equal(x, y) for x, y in zip(full, want, strict=True))
+    first_day = optimum._States.of(3, fixed=0b010, quality_met=True)
+    pruned = optimum._backward(terminal, cost, left, weight, quality, day_end, 1e3, first_day)
+    reachable = [s for s in range(8) if s & 0b010]
+    for block, (x, y) in enumerate(zip(pruned, want, strict=True)):
+        if block + 1 < 6:  # Ṽ_{k+1} within the first day: the reachable states only
+            assert np.array_equal(x[:, reachable, 1], y[:, reachable, 1]), block
+        else:
+            assert np.array_equal(x, y), block
+
+
+def test_the_transition_cache_keeps_the_answers_and_misses_on_new_inputs(
+    generated: Dataset,
+) -> None:
+    model = pump_model()
+    demand = generated.frame["demand_m3h"].to_numpy()[:1440].copy()
+    state = PlantState("2019-04-01T00:00", 5.0)
+    optimum.clear_transition_cache()
+    cold = plan_schedule(model, state, demand)
+    assert len(optimum._TRANSITIONS) == 96
+    warm = plan_schedule(model, state, demand)  # every block from the cache
+    assert len(optimum._TRANSITIONS) == 96
+    assert np.array_equal(cold.actions, warm.actions) and cold.objective == warm.objective
+    changed = demand.copy()
+    changed[600:615] *= 1.5  # one block's demand: that block is computed anew
+    again = plan_schedule(model, state, changed)
+    assert len(optimum._TRANSITIONS) == 97
+    optimum.clear_transition_cache()
+    fresh = plan_schedule(model, state, changed)
+    assert np.array_equal(again.actions, fresh.actions) and again.objective == fresh.objective
+    assert again.objective != cold.objective
+    # the same demand under a tariff: new prices, new blocks
+    prices = [0.1] * 6 + [0.3] * 16 + [0.1] * 2
+    priced = plan_schedule(model, state, changed, tariff_per_kwh=prices)
+    assert len(optimum._TRANSITIONS) == 192
+    optimum.clear_transition_cache()
+    alone = plan_schedule(model, state, changed, tariff_per_kwh=prices)
+    assert np.array_equal(priced.actions, alone.actions) and priced.objective == alone.objective
+    # another model (a 2 % stronger pump table) never reads this model's blocks
+    stronger = PumpModel(
+        model.actions, model.level_m, 1.02 * model.flow_m3h, model.power_kw,
+        model.tank_area_m2, model.min_level_m, model.max_level_m, model.step_seconds,
+    )  # fmt: skip
+    plan_schedule(stronger, state, changed)
+    assert len(optimum._TRANSITIONS) == 192
