@@ -18,25 +18,46 @@ one JSON object:
   (look-ahead on the recorded demand, on the current demand held, and the stricter
   "held over the window" check): minutes below 3 m, overflow minutes, interventions and
   the shield's cost per step (ms); and the optimum's schedules with the shield, to show
-  how little it touches a policy that keeps the limits.
+  how little it touches a policy that keeps the limits;
+* ``level_grid``: the same days on the coarser ``--coarse-step`` (0.04 m) level grid: energy
+  against the default grid's (an option only if it costs < 0.1 %) and solve time;
+* ``speed``: a 24 h schedule as the service makes it (:func:`optimum_schedule`, the engine
+  reused) from each day's recorded 00:00 state and from a mid-day state (13:07, NP2
+  running, NP3 used), p50/p90 wall and CPU time: cold (the transition cache cleared) and
+  warm (the same demand again), each run in turn with the baseline — the implementation
+  at ``--baseline-rev`` (before issue 21's work; the same answers, checked here) loaded
+  from git — and a fixed numpy operation (a sort of 10⁶ doubles) as a gauge of the
+  machine's load; and whether the goal (p50 ≤ 150 ms cold) is met.
 
-Run: ``.venv/bin/python benchmarks/bench_optimum.py [--days 7] [--start 2019-07-20]``.
+Run: ``.venv/bin/python benchmarks/bench_optimum.py [--days 7] [--start 2019-07-20]``;
+``--speed-only`` for the ``speed`` section alone.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import platform
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from collections.abc import Callable
+from functools import partial
+from pathlib import Path
+from types import ModuleType
+from typing import Any
 
 import numpy as np
+import pandas as pd
 
+from policies import optimum as optimum_module
 from policies.evaluation import rollout
-from policies.optimum import OptimumConfig, optimum_days, schedule_policy
-from policies.pump_model import build_pump_model
+from policies.optimum import DayOptimum, OptimumConfig, optimum_days, schedule_policy
+from policies.pump_model import PlantState, PumpModel, build_pump_model
 from policies.shield import SafetyShield, ShieldConfig, recorded_demand
 from simulator.dataset import Dataset
 from simulator.env import DayEpisodes, EnvConfig
@@ -67,7 +88,13 @@ def replay_recorded(dataset: Dataset, days: list[int]) -> tuple[list[float], flo
     return energies, seconds
 
 
-def shielded(policy, dataset: Dataset, days: list[int], config: ShieldConfig, demand) -> dict:
+def shielded(
+    policy: Callable[[np.ndarray], np.ndarray],
+    dataset: Dataset,
+    days: list[int],
+    config: ShieldConfig,
+    demand: np.ndarray | None,
+) -> dict[str, Any]:
     shield = SafetyShield(policy, config=config, demand_m3h=demand)
     t0 = time.perf_counter()
     figures = rollout(shield, dataset, EnvConfig(split="train"), days)
@@ -84,7 +111,9 @@ def shielded(policy, dataset: Dataset, days: list[int], config: ShieldConfig, de
     }
 
 
-def shield_runs(dataset: Dataset, days: list[int], optimum_actions: list) -> dict[str, object]:
+def shield_runs(
+    dataset: Dataset, days: list[int], optimum_actions: list[np.ndarray]
+) -> dict[str, object]:
     """The always-NOP policy and the optimum's schedules, without and with the shield."""
     config = EnvConfig(split="train")
 
@@ -127,12 +156,166 @@ def shield_runs(dataset: Dataset, days: list[int], optimum_actions: list) -> dic
     }
 
 
+#: The last commit before issue 21's speed-up of the optimum: the baseline of ``speed``.
+BASELINE_REV = "369fba5"
+#: The goal: a 24 h schedule in at most this p50 (ms).
+GOAL_P50_MS = 150.0
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def baseline_module(rev: str) -> ModuleType | None:
+    """``policies/optimum.py`` as of ``rev``, imported under another name (None if git
+    cannot show it, e.g. in a shallow clone)."""
+    shown = subprocess.run(
+        ["git", "show", f"{rev}:policies/optimum.py"], cwd=ROOT, capture_output=True, text=True
+    )
+    if shown.returncode:
+        return None
+    folder = Path(tempfile.mkdtemp(prefix="bench-optimum-"))
+    path = folder / "optimum_baseline.py"
+    path.write_text(shown.stdout)
+    spec = importlib.util.spec_from_file_location("optimum_baseline", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def percentiles(seconds: list[float]) -> dict[str, float]:
+    values = np.array(seconds) * 1000.0
+    return {
+        "p50_ms": round(float(np.percentile(values, 50)), 1),
+        "p90_ms": round(float(np.percentile(values, 90)), 1),
+    }
+
+
+def timed(call: Callable[[], Any]) -> tuple[float, float, Any]:
+    """Wall and CPU seconds of one call, and its result."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    result = call()
+    return time.perf_counter() - wall, time.process_time() - cpu, result
+
+
+def speed_runs(
+    dataset: Dataset, days: int, model: PumpModel, rev: str, repeats: int
+) -> dict[str, object]:
+    """24 h schedules from 00:00 and from 13:07, the new path cold and warm beside the
+    baseline and the numpy gauge, in turn."""
+    frame = dataset.frame
+    stamps = pd.DatetimeIndex(frame["timestamp"])
+    demand = frame["demand_m3h"].to_numpy(dtype=float)
+    levels = frame["tank_level_m"].to_numpy(dtype=float)
+    per_day = 1440
+    cases: dict[str, list[tuple[PlantState, np.ndarray]]] = {"00:00": [], "13:07": []}
+    for day in range(days):
+        for label, minute, running, used in (
+            ("00:00", 0, "NOP", ()),
+            ("13:07", 787, "NP2", ("NP3",)),
+        ):
+            i = day * per_day + minute
+            if i + per_day <= len(demand):
+                state = PlantState(stamps[i], float(levels[i]), running, used)
+                cases[label].append((state, demand[i : i + per_day]))
+    baseline = baseline_module(rev)
+    gauge_data = np.random.default_rng(0).random(1_000_000)
+    result: dict[str, object] = {
+        "baseline_rev": rev if baseline is not None else None,
+        "goal_p50_ms": GOAL_P50_MS,
+        "repeats": repeats,
+    }
+    with HydraulicEngine() as engine:
+        for label, chosen in cases.items():
+            times: dict[str, list[tuple[float, float]]] = {
+                "cold": [], "warm": [], "baseline": [], "gauge": []
+            }  # fmt: skip
+            worst = 0.0
+            same = True
+            for _ in range(repeats):
+                for state, horizon in chosen:
+                    new = partial(
+                        optimum_module.optimum_schedule, state, horizon, model=model, engine=engine
+                    )
+                    optimum_module.clear_transition_cache()
+                    wall, cpu, cold = timed(new)
+                    times["cold"].append((wall, cpu))
+                    wall, cpu, _ = timed(new)
+                    times["warm"].append((wall, cpu))
+                    if baseline is not None:
+                        wall, cpu, old = timed(
+                            partial(
+                                baseline.optimum_schedule,
+                                state,
+                                horizon,
+                                model=model,
+                                engine=engine,
+                            )
+                        )
+                        times["baseline"].append((wall, cpu))
+                        same &= bool(np.array_equal(old.plan.actions, cold.plan.actions))
+                        worst = max(worst, abs(old.energy_kwh - cold.energy_kwh) / old.energy_kwh)
+                    wall, cpu, _ = timed(lambda: np.sort(gauge_data))
+                    times["gauge"].append((wall, cpu))
+            figures: dict[str, object] = {"schedules": len(chosen) * repeats}
+            for name, pairs in times.items():
+                if pairs:
+                    figures[name] = {
+                        "wall": percentiles([w for w, _ in pairs]),
+                        "cpu": percentiles([c for _, c in pairs]),
+                    }
+            if baseline is not None:
+                base = np.median([w for w, _ in times["baseline"]])
+                figures["speed_up_p50"] = {
+                    "cold": round(float(base / np.median([w for w, _ in times["cold"]])), 2),
+                    "warm": round(float(base / np.median([w for w, _ in times["warm"]])), 2),
+                }
+                figures["same_actions_as_baseline"] = same
+                figures["max_energy_rel_diff"] = worst
+            cold_p50 = 1000.0 * float(np.median([w for w, _ in times["cold"]]))
+            figures["goal_met_cold"] = cold_p50 <= GOAL_P50_MS
+            result[label] = figures
+    result["load_average_1min_after"] = round(os.getloadavg()[0], 2)
+    return result
+
+
+def level_grid(
+    dataset: Dataset, days: list[int], model: PumpModel, step: float, default: list[DayOptimum]
+) -> dict[str, object]:
+    """The days on a coarser level grid against the default's energy."""
+    optimum_module.clear_transition_cache()
+    coarse = optimum_days(
+        dataset, "train", days, model=model, config=OptimumConfig(level_step_m=step)
+    )
+    energy = sum(r.energy_kwh for r in coarse)
+    base = sum(r.energy_kwh for r in default)
+    per_day = [
+        100 * (c.energy_kwh - d.energy_kwh) / d.energy_kwh
+        for c, d in zip(coarse, default, strict=True)
+    ]
+    return {
+        "level_step_m": step,
+        "energy_kwh": round(energy, 1),
+        "vs_default_pct": round(100 * (energy - base) / base, 3),
+        "per_day_vs_default_pct": stats(per_day, 3),
+        "solve_seconds_per_day": stats([r.schedule.solve_seconds for r in coarse]),
+        "all_days_feasible": all(r.feasible for r in coarse),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--days", type=int, default=7, help="days solved (default 7)")
     parser.add_argument("--start", default="2019-07-20", help="first day (default 2019-07-20)")
     parser.add_argument("--seed", type=int, default=0, help="generator seed (default 0)")
     parser.add_argument("--fine-minutes", type=int, default=5, help="sensitivity blocks (min)")
+    parser.add_argument(
+        "--coarse-step", type=float, default=0.04, help="the coarser level grid (m, 0.04)"
+    )
+    parser.add_argument("--repeats", type=int, default=3, help="speed: runs of each day (3)")
+    parser.add_argument(
+        "--baseline-rev", default=BASELINE_REV, help=f"speed: the baseline ({BASELINE_REV})"
+    )
+    parser.add_argument("--speed-only", action="store_true", help="the speed section alone")
     args = parser.parse_args()
 
     t0 = time.perf_counter()
@@ -144,6 +327,14 @@ def main() -> None:
     t0 = time.perf_counter()
     model = build_pump_model()
     model_seconds = time.perf_counter() - t0
+
+    machine = {"python": platform.python_version(), "cpus": os.cpu_count()}
+    if args.speed_only:
+        load = round(os.getloadavg()[0], 2)
+        speed = speed_runs(dataset, args.days, model, args.baseline_rev, args.repeats)
+        output = {"benchmark": "optimum", "machine": machine, "load_average_1min": load}
+        print(json.dumps({**output, "speed": speed}, indent=2))
+        return
 
     results = optimum_days(dataset, "train", days, model=model)
     fine = optimum_days(
@@ -187,7 +378,7 @@ def main() -> None:
     fine_total = sum(f.energy_kwh for f in fine)
     output = {
         "benchmark": "optimum",
-        "machine": {"python": platform.python_version(), "cpus": os.cpu_count()},
+        "machine": machine,
         "load_average_1min": round(os.getloadavg()[0], 2),
         "days": args.days,
         "start": args.start,
@@ -220,7 +411,9 @@ def main() -> None:
             "solve_seconds_per_day": stats([f.schedule.solve_seconds for f in fine]),
             "all_days_feasible": all(f.feasible for f in fine),
         },
+        "level_grid": level_grid(dataset, days, model, args.coarse_step, results),
         "shield": shield_runs(dataset, days, [r.schedule.plan.actions for r in results]),
+        "speed": speed_runs(dataset, args.days, model, args.baseline_rev, args.repeats),
         "per_day": per_day,
     }
     print(json.dumps(output, indent=2))
