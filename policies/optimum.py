@@ -672,9 +672,16 @@ def _grid_transitions(
 def _interp_index(
     grid_start: float, grid_step: float, n: int, level: NDArray[np.float64]
 ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    r"""The left grid point j and the weight w of the right one for ``level`` (m):
+    :math:`p = \mathrm{clip}((h - h_0)/\Delta h, 0, n - 1)`, :math:`j = \min(\lfloor p
+    \rfloor, n - 2)`, :math:`w = p - j` (``trunc`` and an int32 conversion: the same
+    values, fewer cycles)."""
     pos = np.clip((level - grid_start) / grid_step, 0.0, n - 1.0)
-    left = np.minimum(pos.astype(np.int64), n - 2)
-    return left, pos - left
+    whole = np.trunc(pos)
+    np.minimum(whole, n - 2.0, out=whole)
+    np.subtract(pos, whole, out=pos)
+    left = whole.astype(np.int32).astype(np.int64)
+    return left, pos
 
 
 def _masks(model: PumpModel) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
@@ -1010,7 +1017,8 @@ def _solve(
 
     # --- block transitions from every grid level, all blocks at once (cached)
     end, cost, outside, quality = _grid_transitions(table, grid, horizon, limits)
-    cost = cost + penalty * outside
+    np.multiply(outside, penalty, out=outside)
+    np.add(cost, outside, out=cost)  # c + M·o
     left, weight = _interp_index(float(grid[0]), step, count, end)
 
     # --- backward pass: V[p, S, q, i]
