@@ -20,7 +20,7 @@ The pump is chosen per block of ``decision_minutes`` (15 min by default, aligned
 clock so that every midnight is a block boundary) and held within the block; the tank
 itself is integrated per engine step (1 min) inside the block. 15 min blocks give 96
 stages a day, a pump run a multiple of 15 min (as operators switch) before the polish
-below trims the runs to the minute, and a day solves in well under a second. Over a summer
+below trims the runs to the minute, and a day solves in a fraction of a second. Over a summer
 week 5 min blocks find schedules only ≈ 0.1 % cheaper at 2–3 × the time
 (``benchmarks/bench_optimum.py`` measures it in every run); finer blocks are a
 configuration value.
@@ -65,8 +65,7 @@ met the quality condition (also at the end of the horizon if it ends at midnight
 constraints are penalties, not infinities, so that a state from which no schedule keeps
 them all (a start below 3 m, a demand beyond every pump) still gets the least-violating
 schedule; with M = 10⁶ far above a day's energy (≈ 4·10³ kWh) a schedule without
-violations always wins. The backward pass is vectorised over (p, S, q, h) and, for the
-block transitions, over all blocks at once.
+violations always wins. How it is computed fast is in *Speed* below.
 
 The schedule is then extracted by a forward pass from the true start level (off the
 grid), choosing at each block the allowed action of least :math:`c_k + \tilde V_{k+1}`
@@ -86,6 +85,35 @@ Tariff: with ``tariff_per_kwh`` (a :class:`~simulator.tariff.Tariff`: flat, time
 a day-ahead price series; or 24 prices per kWh, one per clock hour) :math:`\pi_t` is
 the price of step t's hour and the DP minimises cost; without it, energy. The penalty M
 is then in currency; keep it far above a day's cost.
+
+Speed
+-----
+The answers are those of the plain recursion bit for bit — the same operations on the
+same doubles in the same order (tests: recorded answers, and the kernels and the backward
+pass against step-by-step references); what is fast is how they are computed
+(docs/benchmarks.md, *The optimum*):
+
+* the block transitions :math:`\Phi_k, c_k, v_t, q'` from every grid level
+  (:func:`_grid_transitions`) run per action on chunks of 32 blocks × L levels written in
+  place, with the table's slopes precomputed and its top column folded (:class:`_Table`),
+  NOP (a zero row) by a third of the work, and the band check by point flags
+  :math:`o_t \lor o_{t+1}` when the band is flat. A block's transitions depend only on
+  its demand, prices and band per step, the limits, the grid and the table: the last
+  :data:`TRANSITION_CACHE_BLOCKS` blocks are kept, keyed by exactly those bytes, so a
+  schedule over demand already seen (the service's demand model for the same hours, a
+  repair with the same limits, another start level) reads them
+  (:func:`clear_transition_cache` forgets them);
+* the backward pass (:func:`_backward`) is two gathers of :math:`\tilde V_{k+1}` per block
+  for all states, the pump starts P in-place minima over strided views of the bit sets S,
+  and before the first midnight only the states reachable from the start;
+* the forward pass runs in Python floats (:func:`_forward`), and the polish integrates its
+  candidates only from their first trimmed step (:func:`_integrate_rows`).
+
+A 24 h schedule from 00:00 or mid-day, with the re-simulation, took 0.79–0.94 s p50 before
+and 0.21 s after (3.7–4.5×; 0.12–0.17 s with its blocks cached) on a 2-core machine loaded
+by training runs (load average 6–7); the issue's 0.39 s quiet suggests ≈ 0.1 s on a quiet
+one. ``level_step_m = 0.04`` is about 0.65× the time at +0.04–0.08 % energy (measured;
+an option, not the default).
 """
 
 from __future__ import annotations
@@ -128,6 +156,7 @@ from simulator.problem import ProblemConfig, as_float_array
 from simulator.tariff import Tariff
 
 __all__ = [
+    "TRANSITION_CACHE_BLOCKS",
     "Band",
     "DayOptimum",
     "OptimumConfig",
@@ -136,6 +165,7 @@ __all__ = [
     "ScheduleBlock",
     "TariffLike",
     "check_tariff",
+    "clear_transition_cache",
     "optimum_days",
     "optimum_schedule",
     "plan_schedule",
@@ -157,7 +187,9 @@ class OptimumConfig:
         Length of a decision block (min); it must divide a day and be a whole number of
         engine steps. 15 min: see the module docstring.
     level_step_m
-        Spacing of the DP's level grid over the whole tank (m).
+        Spacing of the DP's level grid over the whole tank (m). 0.04 m is the coarser
+        option: +0.04 % energy over 49 generated days (+0.08 % over the benchmark's 7
+        summer days, −0.3 … +0.4 % per day) at about 0.65× the time; 0.05 m costs 0.11 %.
     safety_margin_m, overflow_margin_m, quality_margin_m
         The DP keeps the level ``safety_margin_m`` above the safety level,
         ``overflow_margin_m`` below the tank's maximum and, for the quality condition,
