@@ -4,7 +4,8 @@
 once: an unknown data set, a period without a complete day, more days than it holds, an
 unknown policy (or one whose file is missing or not a policy), two policies of one name,
 an ``mpc`` whose forecaster is not ready or whose period has no demand history, a price
-series that does not cover the days the report prices (:func:`_check_tariff_covers`).
+series that does not cover the days the report prices (:func:`_check_tariff_covers`);
+and a title with a control character (the page's heading is one line of text).
 :func:`build_report` is what a worker runs:
 :func:`policies.catalog.evaluate_spec` for each policy, the optimum if asked
 (:func:`policies.catalog.evaluate_optimum`), then :func:`app.reports.write_report` into
@@ -15,6 +16,7 @@ atomically; the row keeps both files' paths and hashes and the summary.
 from __future__ import annotations
 
 import hashlib
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +33,7 @@ from app.errors import ConflictError, FieldError, NotFoundError
 from app.jobs import append_log, path_redactor
 from app.models import DataSet, Report
 from app.reports import PolicyResult, write_report
+from app.schemas import NO_CONTROL
 from app.schemas_planning import ReportCreate
 from app.settings import Settings
 from policies.catalog import (
@@ -177,8 +180,22 @@ def _available_days(dataset: DataSet, period: str) -> int:
     return int(sum(counts.values())) if period == "all" else int(counts.get(period, 0))
 
 
+def _check_title(title: str | None) -> None:
+    """A title is a label (:data:`app.schemas.NO_CONTROL`): one line of text, the report
+    page's title and heading, without a control character (a line break, a NUL …); 422
+    on ``title``."""
+    if title is not None and re.fullmatch(NO_CONTROL, title) is None:
+        found = next(c for c in title if re.fullmatch(NO_CONTROL, c) is None)
+        raise FieldError(
+            "title",
+            f"title {title!r}: give one line of text, without control characters "
+            f"(U+{ord(found):04X})",
+        )
+
+
 def submit_report(session: Session, settings: Settings, request: ReportCreate) -> Report:
     """Check ``request`` and queue it; :class:`FieldError` names the field at fault."""
+    _check_title(request.title)
     dataset = session.get(DataSet, request.dataset_id)
     if dataset is None:  # 404, as the OpenAPI document says
         raise NotFoundError(

@@ -6,7 +6,10 @@ checked at submission"):
 
 the request
     an unknown data set (404); whatever :class:`policies.training.TrainConfig` refuses; an
-    option of the wrong type (a boolean for a number, ``sets`` not a list of names); the
+    option of the wrong type (a boolean for a number, ``sets`` not a list of names); an
+    option the run would not use (:func:`_check_used`: the table
+    :data:`policies.training.OPTION_USERS` of the algorithms and rewards that use each,
+    and what another option turns off, :func:`policies.training.unused_option`); the
     upper bounds TrainConfig leaves open (:func:`_check_ranges`: ``k``/``k_candidates`` at
     most :data:`MAX_K`, ``k_days``/``select_days`` at most the training days, …); whatever
     the learner's configuration refuses (:func:`_check_learner`, given the very overrides
@@ -22,9 +25,9 @@ the data set
     a quantile that keeps none of the training days;
 the objective rewards (``energy``, ``cost``)
     the decision transitions the worker will learn from — those saved beside the data
-    set, else the default sets it builds — must hold ``sets`` and decide every
-    ``decision_minutes``; the worker builds them without a tariff, which ``cost`` needs
-    (:func:`_check_objective`).
+    set, else the default sets it builds — must hold ``sets`` (and ``fill``
+    among those learned from, for ``fill_from``) and decide every ``decision_minutes``;
+    the worker builds them without a tariff, which ``cost`` needs (:func:`_check_objective`).
 
 The checks that read the data set's files run after the session's transaction has ended
 (nothing is written before them), so that SQLite's write lock is not held meanwhile.
@@ -51,7 +54,7 @@ from app.settings import Settings
 from policies.collection import SETS, CollectionConfig, eta_path, objective_config
 from policies.learners import LEARNERS
 from policies.simil import Demonstrations, validation_days
-from policies.training import SIMIL_REM, TrainConfig, _learner_overrides
+from policies.training import SIMIL_REM, TrainConfig, _learner_overrides, unused_option
 from simulator.dataset import DATA_FILE, MANIFEST_FILE
 from simulator.decisions import DecisionConfig
 from simulator.env import complete_day_starts
@@ -88,6 +91,22 @@ def _check_types(options: dict[str, Any]) -> None:
         raise FieldError(
             "options.sets", f"options.sets {sets!r}: give a list of set names ({', '.join(SETS)})"
         )
+
+
+def _option(name: str) -> str:
+    return f"options.{name}"
+
+
+def _check_used(
+    config: TrainConfig, given: set[str], sources: tuple[str, ...] | None = None
+) -> None:
+    """An option ``given`` that the run would not use, a valid value it would silently
+    ignore (:func:`policies.training.unused_option`): 422 naming it and the runs that use
+    it. ``sources``: the sets of the decision transitions the run learns from, once known."""
+    found = unused_option(config, sorted(given), sources, label=_option)
+    if found is not None:
+        name, message = found
+        raise FieldError(_option(name), message)
 
 
 def _config(request: TrainingRunCreate) -> TrainConfig:
@@ -173,8 +192,8 @@ def _check_learner(config: TrainConfig) -> None:
     objective problem's own), built as :func:`policies.learners.make_learner` builds it,
     so that its checks (a learning rate > 0 …) run now instead of in the worker. The
     worker gives ``simil-rem``, ``fbc`` and ``topr`` on the paper's rewards none of these
-    options (their learners keep their defaults); a bad value is refused for them all the
-    same."""
+    options (their learners keep their defaults): :func:`_check_used` refused them
+    before."""
     algo = "rem" if config.algo == SIMIL_REM else config.algo
     try:
         replace(LEARNERS[algo].config_class(), **_learner_overrides(config))
@@ -287,7 +306,7 @@ def _stored_decisions(
         return None
 
 
-def _check_objective(folder: Path, sha256: str, config: TrainConfig) -> None:
+def _check_objective(folder: Path, sha256: str, config: TrainConfig, given: set[str]) -> None:
     """The objective rewards: what ``policies.training._decision_transitions`` will find.
 
     With decision transitions of the reward saved beside the set, they must decide every
@@ -295,7 +314,8 @@ def _check_objective(folder: Path, sha256: str, config: TrainConfig) -> None:
     η beside them); without, the worker builds the default sets
     (:class:`~policies.collection.CollectionConfig`) with
     :func:`~policies.collection.objective_config` of the reward, no tariff given (so not
-    ``cost``), and ``sets`` must be among those."""
+    ``cost``), and ``sets`` must be among those. ``fill_from`` (in ``given``) needs
+    ``fill`` among the sets learned from (``sets``, else all those)."""
     if not config.objective:
         return
     reward = config.reward
@@ -337,6 +357,7 @@ def _check_objective(folder: Path, sha256: str, config: TrainConfig) -> None:
             f"{', '.join(sources) or 'none'}, not {', '.join(missing)}; build them with "
             f"`{build} --sets {','.join(dict.fromkeys([*sources, *config.sets]))}`",
         )
+    _check_used(config, given, tuple(sources))
 
 
 def submit_training_run(
@@ -353,14 +374,16 @@ def submit_training_run(
             f"dataset_id {request.dataset_id!r}: no such data set (GET /v1/datasets lists them)"
         )
     config = _config(request)
+    given = set(request.options)
+    _check_used(config, given)
     _check_dataset(dataset, config)
-    _check_ranges(dataset, config, set(request.options))
+    _check_ranges(dataset, config, given)
     _check_learner(config)
     folder = settings.resolve(dataset.path)
     session.commit()  # the files are read with no transaction open (SQLite's write lock)
     _check_files(dataset, folder)
     _check_simil(folder, config)
-    _check_objective(folder, dataset.sha256, config)
+    _check_objective(folder, dataset.sha256, config, given)
     ident = crud.new_id()
     run_dir = settings.stored_path(settings.runs_dir / ident)
     return crud.add_training_run(session, ident, config, dataset, run_dir, request.name)

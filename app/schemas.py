@@ -1,7 +1,10 @@
 """What the API reads and answers (pydantic), apart from the tables of :mod:`app.models`.
 
 Units are in the field names or descriptions (SI, as in the simulator); every bound is a
-validation rule, so a bad value is a 422 naming the field, never a 500.
+validation rule, so a bad value is a 422 naming the field, never a 500. The request
+models validate strictly (:data:`REQUEST_CONFIG`): a number is a JSON number, not
+``true`` nor ``"5"`` (an integer is a number where a float is asked for); a label has no
+control characters.
 """
 
 from __future__ import annotations
@@ -29,7 +32,9 @@ __all__ = [
     "MAX_KEY_NAME",
     "MAX_PAGE",
     "MAX_STEPS",
+    "NO_CONTROL",
     "OPTION_FIELDS",
+    "REQUEST_CONFIG",
     "RUN_FIELDS",
     "ApiKeyCreate",
     "ApiKeyCreated",
@@ -65,6 +70,10 @@ RUN_FIELDS = (
 OPTION_FIELDS: tuple[str, ...] = tuple(
     f.name for f in fields(TrainConfig) if f.name not in RUN_FIELDS
 )
+
+#: The configuration of the request models: no field but theirs, and strict types (lax
+#: pydantic reads ``true`` as 1 and ``"5"`` as 5: ``days: true`` generated one day).
+REQUEST_CONFIG = ConfigDict(extra="forbid", strict=True)
 
 JobState = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 assert set(get_args(JobState)) == set(JOB_STATES), "JobState and JOB_STATES differ"
@@ -174,14 +183,15 @@ class DataSetOut(BaseModel):
 MAX_GENERATE_YEARS = 5
 #: Longest generated data set given in days.
 MAX_GENERATE_DAYS = 5 * 366
-_NO_CONTROL = r"^[^\x00-\x1f\x7f]*$"
+#: A label's pattern: no control character (C0, DEL), so that it stays one line of text.
+NO_CONTROL = r"^[^\x00-\x1f\x7f]*$"
 _START_YEARS = (1970, 2199)
 
 
 class DataSetGenerate(BaseModel):
     """``POST /v1/datasets/generate``: what ``pumpsched data generate`` makes, as a job."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = REQUEST_CONFIG
 
     years: int | None = Field(
         default=None, ge=1, le=MAX_GENERATE_YEARS,
@@ -209,7 +219,7 @@ class DataSetGenerate(BaseModel):
         description="tank level at the start (m above the bottom)",
     )  # fmt: skip
     name: str | None = Field(
-        default=None, min_length=1, max_length=200, pattern=_NO_CONTROL,
+        default=None, min_length=1, max_length=200, pattern=NO_CONTROL,
         description="label (default generated-<years>y-s<seed> or generated-<days>d-s<seed>)",
     )  # fmt: skip
 
@@ -338,7 +348,7 @@ class PolicyDetail(PolicyOut):
 class TrainingRunCreate(BaseModel):
     """``POST /v1/training-runs``: a :class:`policies.training.TrainConfig` on a data set."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = REQUEST_CONFIG
 
     dataset_id: str = Field(
         min_length=1, max_length=64, description="data set to train on (GET /v1/datasets)"
@@ -380,12 +390,14 @@ class TrainingRunCreate(BaseModel):
     options: dict[str, Any] = Field(
         default_factory=dict,
         description="options of some algorithms (policies.training.TrainConfig): "
-        + (", ".join(OPTION_FIELDS) or "none"),
+        + (", ".join(OPTION_FIELDS) or "none")
+        + "; one the algorithm and reward do not use is refused (docs/service.md)",
         examples=[{}],
     )
     name: str | None = Field(
-        default=None, max_length=200, description="label (default algo-reward-replay-steps)"
-    )
+        default=None, max_length=200, pattern=NO_CONTROL,
+        description="label (default algo-reward-replay-steps; no control characters)",
+    )  # fmt: skip
 
     @field_validator("algo")
     @classmethod
@@ -529,7 +541,7 @@ MAX_KEY_NAME = 100
 class ApiKeyCreate(BaseModel):
     """``POST /v1/api-keys``: a new random key of a role."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = REQUEST_CONFIG
 
     role: str = Field(
         description="what the key may do: read < operate < admin",
@@ -539,7 +551,7 @@ class ApiKeyCreate(BaseModel):
     name: str = Field(
         min_length=1,
         max_length=MAX_KEY_NAME,
-        pattern=r"^[^\x00-\x1f\x7f]*$",
+        pattern=NO_CONTROL,
         description="label: who or what uses the key (no control characters)",
         examples=["scada gateway"],
     )

@@ -63,7 +63,7 @@ import json
 import logging
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -105,6 +105,7 @@ from policies.simil import (
     select_k,
     spread_days,
 )
+from simulator.choices import OBJECTIVE_KINDS, REWARD_KINDS
 from simulator.dataset import Dataset, read_dataset
 from simulator.decisions import DecisionConfig
 from simulator.env import DayEpisodes, EnvConfig, missing_days_message, split_day_counts
@@ -125,6 +126,7 @@ from simulator.transitions import (
 __all__ = [
     "DECISION_ALGORITHMS",
     "OBJECTIVE_DEFAULTS",
+    "OPTION_USERS",
     "SIMIL_REM",
     "TRAIN_ALGORITHMS",
     "TrainConfig",
@@ -132,6 +134,7 @@ __all__ = [
     "on_policy_value_check",
     "selection_score",
     "train",
+    "unused_option",
     "value_check",
 ]
 
@@ -429,6 +432,129 @@ class TrainConfig:
                 f"--behaviour-steps {self.behaviour_steps!r}: give an integer >= 0 "
                 "(0: as many as --steps)"
             )
+
+
+#: The value learners :func:`_setup` builds with the run's learner settings (the paper's
+#: rewards; the objective ones build ``simil-rem``'s REM with them too).
+_VALUE_LEARNERS = ("dqn", "ddqn", "rem", "bcq", "cql")
+_OBJECTIVE_VALUE = (*_VALUE_LEARNERS, SIMIL_REM)
+#: Which runs use each option of :class:`TrainConfig` that not every run uses: the
+#: algorithms that read it under the paper's rewards (``pi1``, ``pi2``) and under the
+#: objective ones (``energy``, ``cost``), as :func:`_setup` and :func:`train` build them.
+#: An option not listed (``lr_schedule``; ``decision_minutes``, which the paper's rewards
+#: take as 1 only) is used by every run. :func:`unused_option` refuses a given one.
+OPTION_USERS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    # _setup_simil: the demonstrations, k (or its choice), the bonus of the collection;
+    # _setup_decision: the bonus ρ·η only (the simil set is built beforehand)
+    "rho": ((SIMIL_REM,), (SIMIL_REM,)),
+    "k": ((SIMIL_REM,), ()),
+    "k_candidates": ((SIMIL_REM,), ()),
+    "k_days": ((SIMIL_REM,), ()),
+    "subsample": ((SIMIL_REM,), ()),
+    "fbc_quantile": (("fbc",), ()),  # _setup_fbc (fbc and topr learn the paper's only)
+    "behaviour_steps": (("topr",), ()),  # _setup_topr's BC fit of μ
+    # _learner_overrides: _setup gives them to the paper's learners but not to simil-rem's
+    # REM, fbc or topr (make_learner with their defaults); BC uses neither the target
+    # network nor the TD loss, and BCQ's TD loss is squared on the paper's rewards
+    "learning_rate": ((*_VALUE_LEARNERS, "bc"), DECISION_ALGORITHMS),
+    "batch_size": ((*_VALUE_LEARNERS, "bc"), DECISION_ALGORITHMS),
+    "encoder": ((*_VALUE_LEARNERS, "bc"), DECISION_ALGORITHMS),
+    "target_tau": (_VALUE_LEARNERS, _OBJECTIVE_VALUE),
+    "target_update_interval": (_VALUE_LEARNERS, _OBJECTIVE_VALUE),
+    "cql_alpha": (_VALUE_LEARNERS, _OBJECTIVE_VALUE),
+    "huber_delta": (("dqn", "ddqn", "rem", "cql"), _OBJECTIVE_VALUE),
+    # _setup_decision and the candidates of train (bc: only through a replay that ranks
+    # the n-step returns, see unused_option)
+    "n_step": ((), DECISION_ALGORITHMS),
+    "sets": ((), DECISION_ALGORITHMS),
+    "fill_from": ((), DECISION_ALGORITHMS),
+    "select_every": ((), DECISION_ALGORITHMS),
+    "select_days": ((), DECISION_ALGORITHMS),
+}
+
+
+def _users(name: str) -> str:
+    paper, objective = OPTION_USERS[name]
+    if paper == objective:
+        return f"{', '.join(paper)} (any reward)"
+    parts = [
+        f"{', '.join(algos)} with {' or '.join(rewards)}"
+        for algos, rewards in ((paper, REWARD_KINDS), (objective, OBJECTIVE_KINDS))
+        if algos
+    ]
+    return "; ".join(parts)
+
+
+def unused_option(
+    config: TrainConfig,
+    given: Iterable[str],
+    sources: Sequence[str] | None = None,
+    label: Callable[[str], str] = _flag,
+) -> tuple[str, str] | None:
+    """The first option of ``given`` (names of :class:`TrainConfig` fields the user set;
+    those whose value is None ask for the default and count as not given) that the run
+    of ``config`` would not use, and the message saying which runs use it; None if every
+    one is used.
+
+    :data:`OPTION_USERS` by the run's algorithm and reward, then what another setting
+    turns off: ``k_candidates`` and ``k_days`` choose k when ``k`` is not given; the hard
+    target copies (``target_update_interval``) are not made when ``target_tau`` > 0; a
+    candidate selection needs both ``select_every`` and ``select_days`` above 0; ``bc``
+    reads ``n_step``'s returns only through a replay that ranks them (``nstep``,
+    ``gsil``); ``fill_from`` applies to the ``fill`` set only, among ``sets`` or, those
+    empty, among ``sources`` (the sets of the decision transitions the run learns from,
+    where known). ``label`` names an option in the message (``--k`` by default)."""
+    chosen = [name for name in given if getattr(config, name, None) is not None]
+    run = f"{config.algo} with {config.reward}"
+
+    def shown(name: str) -> str:
+        value = getattr(config, name)
+        return f"{label(name)} {list(value) if isinstance(value, tuple) else value!r}"
+
+    for name in chosen:
+        paper, objective = OPTION_USERS.get(name, (TRAIN_ALGORITHMS, DECISION_ALGORITHMS))
+        if config.algo not in (objective if config.objective else paper):
+            return name, f"{shown(name)}: {run} does not use it (only {_users(name)}); leave it out"
+    fixed = f"{shown('k')} fixes k" if config.k is not None else ""
+    soft = (config.setting("target_tau") or 0) > 0
+    no_candidate = config.select_days != 0 and config.setting("select_every") == 0
+    no_day = config.select_every != 0 and config.setting("select_days") == 0
+    ranking = [r for r in REPLAYS if "gamma" in replay_options(r)]  # rank n-step returns
+    no_return = config.algo == "bc" and "gamma" not in replay_options(config.replay)
+    # option: why another setting turns it off ("": it does not)
+    turned_off = {
+        "k_candidates": fixed and f"{fixed}: the candidates choose it otherwise",
+        "k_days": fixed and f"{fixed}: the held-out days choose it otherwise",
+        "target_update_interval": (
+            f"{shown('target_tau')} > 0 moves the target network softly: no hard copy is made"
+            if soft
+            else ""
+        ),
+        "select_days": (
+            f"{shown('select_every')} makes no candidate to play the days" if no_candidate else ""
+        ),
+        "select_every": (
+            f"{shown('select_days')} plays no day to choose among the candidates" if no_day else ""
+        ),
+        "n_step": (
+            "bc imitates the actions and learns no return; only the replays that rank the "
+            f"returns ({', '.join(ranking)}) read them, not {config.replay}"
+            if no_return
+            else ""
+        ),
+    }
+    for name in chosen:
+        why = turned_off.get(name)
+        if why:
+            return name, f"{shown(name)}: unused, {why}; leave it out"
+    sets = config.sets or sources
+    if "fill_from" in chosen and sets is not None and "fill" not in sets:
+        whose = label("sets") if config.sets else "the decision transitions' sets"
+        return "fill_from", (
+            f"{shown('fill_from')}: unused, it applies to the fill set, not among {whose} "
+            f"({', '.join(sets) or 'none'}); leave it out, or learn from fill too"
+        )
+    return None
 
 
 @dataclass(frozen=True)

@@ -2,10 +2,11 @@
 the field, before any row is written.
 
 Every refused request here was accepted (202) and then failed in the worker, or was
-refused naming no field, before these checks; the accepted ones beside them are the
-limits themselves, so that a check cannot refuse more than the worker would. The data
-set is the session's four generated weeks (21 training days, 7 evaluation days); nothing
-is trained or evaluated.
+refused naming no field, or was accepted and then partly ignored (an option the run does
+not use, ``true`` read as 1, a title with a line break), before these checks; the accepted
+ones beside them are the limits themselves, so that a check cannot refuse more than the
+worker would. The data set is the session's four generated weeks (21 training days, 7
+evaluation days); nothing is trained or evaluated.
 """
 
 from __future__ import annotations
@@ -36,7 +37,9 @@ from simulator.transitions import TRANSITIONS_FORMAT, TRANSITIONS_VERSION, trans
 
 pytest_plugins = ["service_fixtures"]
 
-RUNS, REPORTS = "/v1/training-runs", "/v1/reports"
+RUNS, REPORTS, GENERATE = "/v1/training-runs", "/v1/reports", "/v1/datasets/generate"
+#: Where each POST's rows are listed (``total``).
+LISTING = {GENERATE: "/v1/dataset-jobs"}
 #: train_set's eval split: its last seven days.
 EVAL_START = "2019-04-22"
 
@@ -61,16 +64,15 @@ def one_day_id(api: Api, train_set: Dataset) -> str:
     return add_dataset(api.settings, read_dataset(path))
 
 
-@pytest.fixture(scope="module")
-def built_id(api: Api, train_set: Dataset) -> str:
-    """A set with energy decision transitions saved beside it: every 15 min, the
-    operators' set only. Only the file's header is written, as Transitions.save writes it:
-    what the submission reads (building real sets takes minutes)."""
-    dataset = copy_dataset(train_set, api.settings.data_dir / "built")
+def with_decisions(api: Api, train_set: Dataset, name: str, sources: list[str]) -> str:
+    """A set with energy decision transitions of ``sources`` saved beside it, every 15
+    min. Only the file's header is written, as Transitions.save writes it: what the
+    submission reads (building real sets takes minutes)."""
+    dataset = copy_dataset(train_set, api.settings.data_dir / name)
     assert dataset.path is not None
     meta = {
         "format": TRANSITIONS_FORMAT, "version": TRANSITIONS_VERSION, "kind": "energy",
-        "dataset_sha256": dataset.sha256, "decision": True, "sources": ["operators"],
+        "dataset_sha256": dataset.sha256, "decision": True, "sources": sources,
         "problem_config": DecisionConfig(decision_minutes=15).to_dict(),
     }  # fmt: skip
     with transitions_path(dataset.path, "energy").open("wb") as stream:
@@ -78,20 +80,39 @@ def built_id(api: Api, train_set: Dataset) -> str:
     return add_dataset(api.settings, dataset)
 
 
+@pytest.fixture(scope="module")
+def built_id(api: Api, train_set: Dataset) -> str:
+    """A set with the operators' energy decision set only."""
+    return with_decisions(api, train_set, "built", ["operators"])
+
+
+@pytest.fixture(scope="module")
+def fill_id(api: Api, train_set: Dataset) -> str:
+    """A set with the operators' and the fill energy decision sets."""
+    return with_decisions(api, train_set, "filled", ["operators", "fill"])
+
+
 def total(api: Api, url: str) -> int:
-    count: int = api.get(url).json()["total"]
+    count: int = api.get(LISTING.get(url, url), "admin").json()["total"]
     return count
 
 
-def refused(api: Api, url: str, body: dict[str, Any], field: str) -> str:
-    """POST ``body``: a 422 on ``field`` alone, whose message names it, and no new row."""
+def refused(
+    api: Api, url: str, body: dict[str, Any], field: str, model_message: str | None = None
+) -> str:
+    """POST ``body``: a 422 on ``field`` alone, whose message names it, and no new row.
+    ``model_message``: the request model's own message (pydantic's, which the ``loc``
+    names the field of), instead of one naming the field."""
     before = total(api, url)
     answer = api.post(url, json=body)
     assert answer.status_code == 422, answer.text
     errors = answer.json()["detail"]
     assert [e["loc"] for e in errors] == [["body", *field.split(".")]], errors
     message: str = errors[0]["msg"]
-    assert field in message, message
+    if model_message is None:
+        assert field in message, message
+    else:
+        assert message == model_message, message
     assert total(api, url) == before
     return message
 
@@ -185,6 +206,124 @@ def test_saved_transitions_fix_the_interval_and_the_sets(api: Api, built_id: str
     assert "hold the sets operators, not perturbed" in refused(api, RUNS, body, "options.sets")
     assert "density bonus" in refused(api, RUNS, run(built_id, "simil-rem", "energy"), "algo")
     accepted(api, RUNS, run(built_id, reward="energy", decision_minutes=15, sets=["operators"]))
+
+
+# --------------------------------------------------------------------------- unused options
+#: (algo, reward, options): an option the run would ignore, and who uses it (the message).
+UNUSED = [
+    ("rem", "pi1", {"k": 5}, "options.k", "only simil-rem with pi1 or pi2"),
+    ("fbc", "pi1", {"rho": 0.0}, "options.rho", "only simil-rem (any reward)"),
+    ("simil-rem", "energy", {"subsample": 30}, "options.subsample", "simil-rem with pi1 or"),
+    ("rem", "pi1", {"fbc_quantile": 20.0}, "options.fbc_quantile", "only fbc with pi1"),
+    ("bc", "pi1", {"behaviour_steps": 5}, "options.behaviour_steps", "only topr with pi1"),
+    # simil-rem's REM, fbc and topr keep their learners' defaults on the paper's rewards
+    ("simil-rem", "pi1", {"k": 5, "learning_rate": 1e-3}, "options.learning_rate",
+     "only dqn, ddqn, rem, bcq, cql, bc with pi1 or pi2; dqn, ddqn, rem, bcq, cql, bc, "
+     "simil-rem with energy or cost"),
+    ("fbc", "pi1", {"batch_size": 64}, "options.batch_size", "simil-rem with energy"),
+    ("topr", "pi1", {"encoder": "mlp"}, "options.encoder", "bc with pi1 or pi2"),
+    # BC has no target network and no TD loss; BCQ's TD loss is squared under Π1/Π2
+    ("bc", "energy", {"target_tau": 0.1}, "options.target_tau", "cql, simil-rem with energy"),
+    ("bc", "pi1", {"cql_alpha": 0.0}, "options.cql_alpha", "only dqn, ddqn, rem, bcq, cql with"),
+    ("bcq", "pi1", {"huber_delta": 2.0}, "options.huber_delta", "only dqn, ddqn, rem, cql with"),
+    ("bc", "energy", {"n_step": 3}, "options.n_step", "bc imitates the actions"),
+    ("rem", "pi1", {"select_every": 0}, "options.select_every", "with energy or cost"),
+]  # fmt: skip
+#: The same options, used: by another algorithm or reward.
+USED = [
+    ("simil-rem", "pi1", {"k": 5}),
+    ("simil-rem", "energy", {"rho": 0.0}),
+    ("simil-rem", "pi1", {"k": 5, "subsample": 30}),
+    ("fbc", "pi1", {"fbc_quantile": 20.0}),
+    ("topr", "pi1", {"behaviour_steps": 5}),
+    ("simil-rem", "energy", {"learning_rate": 1e-3}),
+    ("bc", "pi1", {"batch_size": 64}),
+    ("bc", "pi1", {"encoder": "mlp"}),
+    ("rem", "energy", {"target_tau": 0.1}),
+    ("bcq", "pi1", {"cql_alpha": 0.0}),
+    ("bcq", "energy", {"huber_delta": 2.0}),
+    ("rem", "energy", {"n_step": 3}),
+    ("rem", "energy", {"select_every": 0}),
+]
+
+
+@pytest.mark.parametrize(("unused", "used"), list(zip(UNUSED, USED, strict=True)))
+def test_an_option_the_run_would_ignore_names_who_uses_it(
+    api: Api, dataset_id: str, unused: tuple[Any, ...], used: tuple[Any, ...]
+) -> None:
+    algo, reward, options, field, users = unused
+    message = refused(api, RUNS, run(dataset_id, algo, reward, **options), field)
+    assert users in message, message
+    assert "unused" in message or f"{algo} with {reward} does not use it" in message, message
+    algo, reward, options = used
+    accepted(api, RUNS, run(dataset_id, algo, reward, **options))
+
+
+def test_an_option_another_turns_off_is_refused(api: Api, dataset_id: str) -> None:
+    # a given k: no k is chosen, so neither candidates nor held-out days are used
+    body = run(dataset_id, "simil-rem", k=5, k_candidates=[1, 5])
+    assert "options.k 5 fixes k" in refused(api, RUNS, body, "options.k_candidates")
+    accepted(api, RUNS, run(dataset_id, "simil-rem", k_candidates=[1, 5], subsample=60))
+    # soft target updates: no hard copy every target_update_interval updates
+    body = run(dataset_id, target_tau=0.5, target_update_interval=100)
+    assert "no hard copy" in refused(api, RUNS, body, "options.target_update_interval")
+    accepted(api, RUNS, run(dataset_id, target_tau=0.0, target_update_interval=100))
+    # no candidate (select_every 0): no day played
+    body = run(dataset_id, reward="energy", select_every=0, select_days=10)
+    assert "makes no candidate" in refused(api, RUNS, body, "options.select_days")
+    accepted(api, RUNS, run(dataset_id, reward="energy", select_every=0, select_days=0))
+    # bc reads the n-step returns only through a replay that ranks them
+    accepted(api, RUNS, {**run(dataset_id, "bc", "energy", n_step=3), "replay": "gsil"})
+
+
+def test_fill_from_needs_the_fill_set(api: Api, dataset_id: str, fill_id: str) -> None:
+    # the sets a run builds (operators, perturbed, simil) have no fill set
+    body = run(dataset_id, reward="energy", fill_from=5.0)
+    assert "(operators, perturbed, simil)" in refused(api, RUNS, body, "options.fill_from")
+    body = run(fill_id, reward="energy", sets=["operators"], fill_from=5.0)
+    assert "not among options.sets" in refused(api, RUNS, body, "options.fill_from")
+    accepted(api, RUNS, run(fill_id, reward="energy", fill_from=5.0))
+    accepted(api, RUNS, run(fill_id, reward="energy", sets=["fill"], fill_from=5.0))
+
+
+# --------------------------------------------------------------------------- strict numbers
+INTEGER, NUMBER = "Input should be a valid integer", "Input should be a valid number"
+
+
+@pytest.mark.parametrize(
+    ("url", "change", "field", "message"),
+    [
+        (GENERATE, {"days": True}, "days", INTEGER),  # generated one day
+        (GENERATE, {"days": "5"}, "days", INTEGER),
+        (GENERATE, {"seed": False}, "seed", INTEGER),
+        (GENERATE, {"initial_level_m": True}, "initial_level_m", NUMBER),
+        (GENERATE, {"initial_level_m": "5"}, "initial_level_m", NUMBER),
+        (RUNS, {"steps": True}, "steps", INTEGER),  # trained one update
+        (RUNS, {"eval_days": "0"}, "eval_days", INTEGER),
+        (RUNS, {"seed": True}, "seed", INTEGER),
+    ],
+)
+def test_a_number_is_a_json_number(
+    api: Api, dataset_id: str, url: str, change: dict[str, Any], field: str, message: str
+) -> None:
+    body = {"days": 1} if url == GENERATE else run(dataset_id)
+    refused(api, url, {**body, **change}, field, message)
+    # an integer where a number is asked for
+    good = {"days": 1, "initial_level_m": 5} if url == GENERATE else {**body, "eval_days": 0}
+    accepted(api, url, good)
+
+
+# --------------------------------------------------------------------------- labels
+CONTROL = "String should match pattern '^[^\\x00-\\x1f\\x7f]*$'"
+
+
+def test_a_label_has_no_control_character(api: Api, dataset_id: str) -> None:
+    body = report(dataset_id, "recorded", title="spring\nreport")
+    message = refused(api, REPORTS, body, "title")
+    assert "without control characters (U+000A)" in message
+    accepted(api, REPORTS, report(dataset_id, "recorded", title="Spring — €, ü, 🚰"))
+    refused(api, RUNS, {**run(dataset_id), "name": "spring\x00"}, "name", CONTROL)
+    accepted(api, RUNS, {**run(dataset_id), "name": "spring — ü"})
 
 
 # --------------------------------------------------------------------------- reports
