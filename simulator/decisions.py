@@ -88,6 +88,8 @@ __all__ = [
 
 
 _MINUTES_PER_DAY = 1440
+#: The band distances version 3 can observe, in their order.
+BAND_SIDES: tuple[str, ...] = ("above", "below")
 
 
 @dataclass(frozen=True)
@@ -123,6 +125,9 @@ class DecisionConfig:
         (low, high) m: the objective's band, whose distances version 3 observes; required
         by version 3, unused by version 2. Set it from the objective
         (:attr:`simulator.objective.ObjectiveConfig.band_m`) that the transitions use.
+    band_sides
+        Which of version 3's distances are observed: ``above`` (``above_band``),
+        ``below`` (``below_band``) or both (the default), in that order.
     """
 
     decision_minutes: int = 15
@@ -138,6 +143,7 @@ class DecisionConfig:
     demand: DemandConfig = field(default_factory=DemandConfig)
     version: int = OBSERVATION_VERSION
     band_m: tuple[float, float] | None = None
+    band_sides: tuple[str, ...] = BAND_SIDES
 
     def __post_init__(self) -> None:
         for name in ("decision_minutes", "stack", "step_seconds"):
@@ -171,6 +177,13 @@ class DecisionConfig:
             raise InputError(
                 f"decision observation version {self.version} observes the band: give band_m"
             )
+        sides = tuple(self.band_sides)
+        if not sides or len(set(sides)) != len(sides) or not set(sides) <= set(BAND_SIDES):
+            raise InputError(
+                f"decision band_sides {self.band_sides!r}: give one or both of "
+                f"{', '.join(BAND_SIDES)}"
+            )
+        object.__setattr__(self, "band_sides", tuple(s for s in BAND_SIDES if s in sides))
 
     # ------------------------------------------------------------------ derived
     @property
@@ -212,13 +225,19 @@ class DecisionConfig:
             "minutes_left",
             "month",
             "quality_flag",
-            *(("above_band", "below_band") if self.version >= 3 else ()),
+            *(f"{side}_band" for side in self.observed_band_sides),
         )
 
     @property
     def n_features(self) -> int:
         """Length of one decision observation: 8 + 2 × pumps (16), 2 more in version 3."""
-        return 8 + 2 * len(self.pump_names) + (2 if self.version >= 3 else 0)
+        return 8 + 2 * len(self.pump_names) + len(self.observed_band_sides)
+
+    @property
+    def observed_band_sides(self) -> tuple[str, ...]:
+        """The band distances in the observation: :attr:`band_sides` in version 3, none
+        in version 2."""
+        return self.band_sides if self.version >= 3 else ()
 
     @property
     def feature_bounds(self) -> tuple[tuple[float, float], ...]:
@@ -234,7 +253,7 @@ class DecisionConfig:
             (0.0, float(_MINUTES_PER_DAY)),
             self.month_bounds,
             (0.0, 1.0),
-            *(((0.0, 1.0),) * 2 if self.version >= 3 else ()),
+            *((0.0, 1.0) for _ in self.observed_band_sides),
         )
 
     @property
@@ -280,13 +299,13 @@ def _check_version(version: object) -> None:
         )
 
 
-def _band_distances(
-    config: DecisionConfig, level_m: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """(above, below) m: :math:`\\max(0, h - h_{high})` and :math:`\\max(0, h_{low} - h)`."""
+def _band_distances(config: DecisionConfig, level_m: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``(..., sides)`` m: :math:`\\max(0, h - h_{high})` (above) and
+    :math:`\\max(0, h_{low} - h)` (below), the sides :attr:`DecisionConfig.band_sides`."""
     assert config.band_m is not None
     low, high = config.band_m
-    return np.maximum(level_m - high, 0.0), np.maximum(low - level_m, 0.0)
+    side = {"above": lambda: level_m - high, "below": lambda: low - level_m}
+    return np.stack([np.maximum(side[s](), 0.0) for s in config.observed_band_sides], axis=-1)
 
 
 def _bounds(config: DecisionConfig) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -454,8 +473,8 @@ def day_decisions(
     raw[..., 5 + 2 * pumps] = _MINUTES_PER_DAY - minute_of_day
     raw[..., 6 + 2 * pumps] = _month_of(days)[:, None]
     raw[..., 7 + 2 * pumps] = quality[:, minutes]
-    if config.version >= 3:
-        raw[..., 8 + 2 * pumps], raw[..., 9 + 2 * pumps] = _band_distances(config, raw[..., 0])
+    if config.observed_band_sides:
+        raw[..., 8 + 2 * pumps :] = _band_distances(config, raw[..., 0])
     low, span = _bounds(config)
     observations = _normalise(raw, low, span)
     mask = allowed_actions(running, started[:, minutes], config.n_actions)
@@ -590,8 +609,8 @@ class DecisionTracker:
         raw[:, 5 + 2 * n] = _MINUTES_PER_DAY - minute
         raw[:, 6 + 2 * n] = self._month
         raw[:, 7 + 2 * n] = self._quality
-        if c.version >= 3:
-            raw[:, 8 + 2 * n], raw[:, 9 + 2 * n] = _band_distances(c, level)
+        if c.observed_band_sides:
+            raw[:, 8 + 2 * n :] = _band_distances(c, level)
         self._row = _normalise(raw, self._low, self._span)
         decide = self.is_decision()
         push = decide & ~self._fresh

@@ -114,6 +114,11 @@ def test_version_3_observes_the_height_above_and_below_the_band():
     np.testing.assert_array_equal(obs[:, :16], plain.observations[0])
     again = DecisionConfig.from_dict(config.to_dict())
     assert again == config and again.band_m == (3.3, 9.0)
+    above = DecisionConfig(version=3, band_m=(3.3, 9.0), band_sides=("above",))
+    assert above.n_features == 17 and above.feature_names[-1] == "above_band"
+    top = day_decisions([date], level[None], demand[None], action[None], [0], above)
+    np.testing.assert_array_equal(top.observations[0], obs[:, :17])
+    assert DecisionConfig.from_dict(above.to_dict()) == above
 
 
 def test_bad_decision_intervals_are_refused():
@@ -125,6 +130,8 @@ def test_bad_decision_intervals_are_refused():
         DecisionConfig(version=4)
     with pytest.raises(InputError, match="version 3 observes the band: give band_m"):
         DecisionConfig(version=3)
+    with pytest.raises(InputError, match="band_sides \\('top',\\): give one or both of above"):
+        DecisionConfig(version=3, band_m=(3.3, 9.0), band_sides=("top",))
     with pytest.raises(InputError, match=r"band_m is \(9.0, 3.3\)"):
         DecisionConfig(version=3, band_m=(9.0, 3.3))
 

@@ -121,6 +121,11 @@ def _data_import(args: argparse.Namespace) -> None:
         print(line)
 
 
+def _names(spec: str) -> tuple[str, ...]:
+    """The names of a comma-separated list (``operators,perturbed``), blanks dropped."""
+    return tuple(name.strip() for name in spec.split(",") if name.strip())
+
+
 def _levels(spec: str, option: str) -> tuple[float, float]:
     """``LOW,HIGH`` (m) of ``option``; an error names anything else."""
     parts = spec.split(",")
@@ -167,13 +172,18 @@ def _objective_transitions(args: argparse.Namespace, dataset: Dataset, plant: Pl
     if args.fill_levels is not None:
         fill["fill_levels_m"] = _levels(args.fill_levels, "--fill-levels")
     collection = CollectionConfig(
-        sets=tuple(s.strip() for s in args.sets.split(",") if s.strip()),
+        sets=_names(args.sets),
         copies=args.copies, epsilon=args.epsilon, seed=args.seed, policy=args.policy, **fill,
     )  # fmt: skip
     band: dict[str, Any] = _band(args.band, plant)  # the margins, typed for the overrides
     objective = objective_config(args.reward, tariff(args.tariff), **band)
+    if args.band_sides is not None and args.observation_version < 3:
+        raise InputError("--band-sides: only observation version 3 observes the band")
     if args.observation_version >= 3:  # it observes the band the reward penalises
-        decision = replace(decision, version=args.observation_version, band_m=objective.band_m)
+        sides = {} if args.band_sides is None else {"band_sides": _names(args.band_sides)}
+        decision = replace(
+            decision, version=args.observation_version, band_m=objective.band_m, **sides
+        )
     t0 = time.perf_counter()
     bars: dict[str, tqdm[Any]] = {}
 
@@ -280,7 +290,7 @@ def _data_export(args: argparse.Namespace) -> None:
         )
     sets = None
     if args.sets is not None:
-        sets = tuple(s.strip() for s in args.sets.split(",") if s.strip())
+        sets = _names(args.sets)
         if not sets:
             raise InputError(f"--sets {args.sets!r}: give set names, e.g. operators,perturbed")
     bars: list[tqdm[Any]] = []  # made at the first episodes written, after every check
@@ -460,6 +470,11 @@ def register(commands: Commands) -> None:
         default=OBSERVATION_VERSION, metavar="V",
         help=f"objective rewards: the decision observation (default {OBSERVATION_VERSION}; "
         "3 adds the height above and below --band)",
+    )  # fmt: skip
+    trans.add_argument(
+        "--band-sides", metavar="LIST",
+        help="objective rewards, observation version 3: which heights it observes, above, "
+        "below or above,below (default both)",
     )  # fmt: skip
     trans.add_argument("--network", metavar="FILE.inp", help=NETWORK_HELP)
     trans.add_argument(
