@@ -30,7 +30,9 @@ the objective rewards (``energy``, ``cost``)
     the worker builds them without a tariff, which ``cost`` needs (:func:`_check_objective`).
 
 The checks that read the data set's files run after the session's transaction has ended
-(nothing is written before them), so that SQLite's write lock is not held meanwhile.
+(nothing is written before them), so that SQLite's write lock is not held meanwhile:
+:func:`submit_training_run` takes a session with no transaction open, and the caller
+commits the row it adds (the route does; see its docstring).
 """
 
 from __future__ import annotations
@@ -365,9 +367,27 @@ def submit_training_run(
 ) -> TrainingRun:
     """Check ``request`` and queue it; :class:`FieldError` names the field at fault.
 
-    The session's transaction is ended (nothing written) before the data set's files are
-    read; the run's row is added in a new one, which the caller commits.
+    The contract on ``session``: it has no transaction open (a fresh session, or one just
+    committed; not one inside ``Session.begin()``), because this function ends its own:
+    it reads the data set's row in one transaction, commits it (nothing has been written)
+    so that SQLite's write lock (``BEGIN IMMEDIATE``, :mod:`app.db`) is not held while
+    the data set's files are read, then adds the run's row in a new transaction, which
+    the caller commits (or rolls back)::
+
+        with sessions() as session:
+            run = submit_training_run(session, settings, request)
+            session.commit()
+
+    A session with a transaction open is refused (:class:`RuntimeError`) before anything
+    is read: the commit would end the caller's transaction, and with it whatever the
+    caller had written in it.
     """
+    if session.in_transaction():
+        raise RuntimeError(
+            "submit_training_run: the session has a transaction open; give one with none "
+            "(not inside session.begin()): it commits its reading transaction before the "
+            "data set's files are read, and the caller commits the run's row"
+        )
     dataset = session.get(DataSet, request.dataset_id)
     if dataset is None:  # the data set the path names, as the OpenAPI document says: 404
         raise NotFoundError(

@@ -13,7 +13,7 @@ from sqlalchemy import select, update
 
 from app import crud, jobs
 from app.db import make_engine, make_sessionmaker, utcnow
-from app.errors import ConflictError, NotFoundError
+from app.errors import ConflictError, FieldError, NotFoundError
 from app.models import Policy, TrainingRun
 from app.runs import submit_training_run, train_config
 from app.schemas import TrainingRunCreate
@@ -43,10 +43,26 @@ def service(database_url, tmp_path, shared_set):
 
 
 def submit(service, **fields):
+    """Queue a run as the route does: submit_training_run ends its reading transaction
+    itself (no ``sessions.begin()`` around it), the caller commits the row."""
     settings, sessions, dataset_id = service
-    with sessions.begin() as session:
+    with sessions() as session:
         body = TrainingRunCreate(dataset_id=dataset_id, **{**SMALL, **fields})
-        return submit_training_run(session, settings, body).id
+        ident = submit_training_run(session, settings, body).id
+        session.commit()
+    return ident
+
+
+def test_submission_refuses_a_session_with_a_transaction_open(service):
+    """Its commit would end the caller's transaction (SQLAlchemy's error "Can't operate on
+    closed transaction" otherwise): a clear error before anything is read, no row."""
+    settings, sessions, dataset_id = service
+    body = TrainingRunCreate(dataset_id=dataset_id, **SMALL)
+    with pytest.raises(RuntimeError, match="has a transaction open"), sessions.begin() as s:
+        submit_training_run(s, settings, body)
+    with sessions() as session:
+        assert session.scalars(select(TrainingRun)).all() == []
+    assert submit(service)  # the same request, in a session with none open
 
 
 def row(service, ident):
@@ -265,17 +281,22 @@ def test_a_stopping_worker_puts_its_run_back_in_the_queue(service):
 
 
 def test_a_run_on_a_data_set_changed_on_disk_fails(service, tmp_path, shared_set):
+    """Changed after the run was queued: the worker finds it (a submission after the
+    change is refused at once, naming dataset_id)."""
     settings, sessions, _ = service
     changed = copy_dataset(shared_set, tmp_path / "changed")
     with sessions.begin() as session:
         from app.datasets import register_dataset
 
         dataset_id = register_dataset(session, settings, changed).id
+    ident = submit((settings, sessions, dataset_id))
     frame = changed.frame.copy()
     frame.loc[0, "tank_level_m"] += 0.01
     write_dataset(changed.path, frame, {"source": "edited"}, ("NOP", "NP1", "NP2", "NP3", "NP4"),
                   10.0, overwrite=True)  # fmt: skip
-    ident = submit((settings, sessions, dataset_id))
+    with pytest.raises(FieldError, match="changed since it was registered") as refused:
+        submit((settings, sessions, dataset_id))
+    assert refused.value.field == "dataset_id"
     assert Worker(settings).run(exit_when_idle=True) == 1
     run = row(service, ident)
     assert run.state == "failed" and "changed since it was registered" in run.error
