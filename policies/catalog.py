@@ -10,6 +10,10 @@ A *policy spec* is one of
 ``optimum``
     the perfect-foresight optimum of each day (:func:`policies.optimum.optimum_days`),
     evaluated as fixed day schedules;
+``optimum:Nd`` (N = 1 … 7), ``optimum:multiday`` (= ``optimum:7d``)
+    the multi-day optimum (:func:`policies.optimum.optimum_windows`): the period in
+    windows of N consecutive days, each ending at the recorded level, evaluated as the
+    chained days of each window (:func:`evaluate_optimum_windows`);
 a path
     a learner artifact (``policy.pt``), a SIMIL k-NN policy (``simil.npz``) or a training
     run directory (its ``policy.pt``);
@@ -39,7 +43,7 @@ from policies.evaluation import RECORDED, EvalConfig, Evaluation, Policy, evalua
 from policies.learners import Learner
 from policies.mpc import MPC, dataset_mpc, is_mpc_spec, mpc_options
 from policies.operator_policy import OperatorPolicy
-from policies.optimum import optimum_days
+from policies.optimum import MAX_WINDOW_DAYS, check_window_days, optimum_days, optimum_windows
 from policies.pump_model import pump_model
 from policies.shield import SafetyShield
 from policies.simil import SimilPolicy
@@ -57,13 +61,17 @@ __all__ = [
     "PolicyInfo",
     "describe_policy",
     "evaluate_optimum",
+    "evaluate_optimum_windows",
     "evaluate_spec",
     "load_policy",
+    "optimum_window_days",
 ]
 
 OPERATOR = "operator"
 OPTIMUM = "optimum"
 SHIELD_PREFIX = "shield:"
+#: ``optimum:multiday`` is the multi-day optimum of the longest window.
+MULTIDAY = "multiday"
 #: The specs that name no file.
 BUILT_IN = (RECORDED, OPERATOR, OPTIMUM)
 POLICY_FILE = "policy.pt"
@@ -87,6 +95,28 @@ class PolicyInfo:
     reward: str | None = None
     seed: int | None = None
     meta: dict[str, Any] = field(default_factory=dict)
+
+
+def optimum_window_days(spec: str) -> int | None:
+    """The window (days) of a multi-day optimum spec ``optimum:Nd`` or ``optimum:multiday``
+    (7 days), ``None`` for any spec that is not ``optimum:…``; ``InputError`` naming the
+    problem for a malformed one (``optimum:8d``, ``optimum:week``)."""
+    spec = spec.strip()
+    if not spec.startswith(OPTIMUM + ":"):
+        return None
+    option = spec.removeprefix(OPTIMUM + ":").strip()
+    if option == MULTIDAY:
+        return MAX_WINDOW_DAYS
+    number = option.removesuffix("d")
+    if option.endswith("d") and number.isdigit():
+        try:
+            return check_window_days(int(number))
+        except InputError as error:
+            raise InputError(f"policy {spec!r}: {error}") from None
+    raise InputError(
+        f"policy {spec!r}: the optimum's options are optimum:Nd (a window of N = 1 to "
+        f"{MAX_WINDOW_DAYS} days) and optimum:{MULTIDAY} (= optimum:{MAX_WINDOW_DAYS}d)"
+    )
 
 
 def _artifact(path: Path) -> Path:
@@ -125,6 +155,9 @@ def load_policy(spec: str) -> tuple[Policy | str, PolicyInfo]:
         return SafetyShield(inner, pump_model(), problem=config), shielded
     if spec in (RECORDED, OPTIMUM):
         return spec, PolicyInfo(spec, spec, spec, "built-in")
+    window = optimum_window_days(spec)
+    if window is not None:
+        return spec, PolicyInfo(spec, f"{OPTIMUM}:{window}d", OPTIMUM, "built-in")
     if spec == OPERATOR:
         return OperatorPolicy(), PolicyInfo(spec, OPERATOR, OPERATOR, "built-in")
     path = _artifact(Path(spec))
@@ -175,6 +208,36 @@ def evaluate_optimum(
     return evaluate(schedules, dataset, config, chosen, name=OPTIMUM)
 
 
+def evaluate_optimum_windows(
+    dataset: Dataset,
+    config: EvalConfig,
+    days: Sequence[int] | None = None,
+    horizon_days: int = MAX_WINDOW_DAYS,
+) -> Evaluation:
+    """The multi-day optimum (windows of ``horizon_days``), judged by
+    :func:`~policies.evaluation.evaluate` like any other policy: each window's first day
+    from its recorded 00:00 level, its other days continuing the window's schedule from
+    the re-simulated level at their 00:00 (``start_states``), and the stored-water
+    correction once per window, on its last day. Named ``optimum:Nd``."""
+    env = config.env
+    if days is None:
+        days = range(len(DayEpisodes(dataset.frame, config.split, env.problem)))
+    chosen = list(days)
+    network = build_network(env.network)
+    windows = optimum_windows(
+        dataset, config.split, chosen, horizon_days=horizon_days, network=network,
+        engine_config=env.engine, problem=env.problem, tariff_per_kwh=config.tariff,
+    )  # fmt: skip
+    schedules = np.concatenate([w.day_actions() for w in windows]).astype(np.int64)
+    starts: list[tuple[float, int] | None] = []
+    for w in windows:
+        starts += [None, *w.day_starts()[1:]]
+    order = [d for w in windows for d in w.days]
+    return evaluate(
+        schedules, dataset, config, order, name=f"{OPTIMUM}:{horizon_days}d", start_states=starts
+    )
+
+
 def evaluate_spec(
     spec: str, dataset: Dataset, config: EvalConfig, days: Sequence[int] | None = None
 ) -> tuple[Evaluation, PolicyInfo]:
@@ -193,4 +256,7 @@ def evaluate_spec(
     policy, info = load_policy(spec)
     if policy == OPTIMUM:
         return evaluate_optimum(dataset, config, days), info
+    window = optimum_window_days(spec)
+    if window is not None:
+        return evaluate_optimum_windows(dataset, config, days, window), info
     return evaluate(policy, dataset, config, days, name=info.name), info

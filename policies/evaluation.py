@@ -221,6 +221,7 @@ def evaluate(
     days: Sequence[int] | None = None,
     name: str | None = None,
     model: PumpModel | None = None,
+    start_states: Sequence[tuple[float, int] | None] | None = None,
 ) -> Evaluation:
     """Run ``policy`` on ``days`` of ``config.split`` (default: all its days) at once.
 
@@ -243,10 +244,18 @@ def evaluate(
         ``"policy"``).
     model
         The pump table for the refill price e* (default: measured on the network).
+    start_states
+        Per chosen day, ``None`` (the day starts as the protocol says: its recorded 00:00
+        level, the record's action before it) or ``(level_m, action)``: the day continues
+        a schedule of the day before it, from that 00:00 level (m) with that action
+        running before it (e.g. the multi-day optimum's days after a window's first).
 
     The stored-water correction (docs/evaluation.md): ΔV = (recorded end level − policy end
     level) · A (m³), corrected energy = E + ΔV · e*(policy end level), e* the lowest
-    specific energy of any pump there (kWh/m³).
+    specific energy of any pump there (kWh/m³). A day whose next chosen day continues it
+    (``start_states``) gets ΔV = 0: the water it leaves is the next day's start, so the
+    correction is made once, on the last day of the chain, against the record's level
+    at the chain's end — with ΔV per day the chain would be billed twice.
     """
     config = config or EvalConfig()
     env_config = replace(config.env, split=config.split)
@@ -279,6 +288,8 @@ def evaluate(
     obs, infos = env.reset(options={"days": chosen})
     if isinstance(policy, str):
         schedule = env.recorded_actions()
+    if start_states is not None:
+        obs, infos = _continue_days(env, episodes, chosen, start_states, obs)
     start_days = getattr(policy, "start_days", None)
     if callable(start_days):  # a policy that plans each day (the operator emulation)
         start_days(
@@ -330,6 +341,9 @@ def evaluate(
     end_level = infos["tank_level_m"].astype(float)
     energy = infos["energy_kwh"].astype(float)
     stored = (recorded_end - end_level) * model.tank_area_m2
+    if start_states is not None:  # a day the next one continues: no correction (see above)
+        continued = np.array([s is not None for s in [*start_states[1:], None]])
+        stored[continued] = 0.0
     refill = model.cheapest_specific_energy_kwh_m3(end_level)
     corrected = energy + stored * refill
     pumped = infos["pumped_m3"].astype(float)
@@ -368,6 +382,34 @@ def evaluate(
         columns["cost_eur"] = cost
         columns["corrected_cost_eur"] = cost + stored * refill * prices.min(axis=1)
     return Evaluation(label, config.split, pd.DataFrame(columns), seconds, levels, taken)
+
+
+def _continue_days(
+    env: PumpSchedulingVectorEnv,
+    episodes: DayEpisodes,
+    chosen: Sequence[int],
+    start_states: Sequence[tuple[float, int] | None],
+    obs: NDArray[np.float32],
+) -> tuple[NDArray[np.float32], dict[str, Any]]:
+    """Restart the days of ``start_states`` that are given from their level, with their
+    action as the one running before 00:00 (the start and switch counts of the first step
+    compare with it). The observation history stays the record's (a fixed schedule does
+    not read it). The vector environment takes one start level for all its episodes, so
+    its episodes are restarted one by one here."""
+    if len(start_states) != len(chosen):
+        raise InputError(f"start_states: {len(start_states)} for {len(chosen)} days")
+    n_actions = env.config.problem.n_actions
+    obs = obs.copy()
+    episodes_ = env._envs  # private: per-episode start levels (see the docstring)
+    for i, (episode, day, state) in enumerate(zip(episodes_, chosen, start_states, strict=True)):
+        if state is None:
+            continue
+        level, action = float(state[0]), int(state[1])
+        if not 0 <= action < n_actions:
+            raise InputError(f"start_states[{i}]: action {action} is not in 0..{n_actions - 1}")
+        obs[i] = episode.reset(episodes, day, level)
+        episode.previous = action
+    return obs, env._infos()
 
 
 def is_safe(figures: Mapping[str, Any]) -> bool:

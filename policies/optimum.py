@@ -156,6 +156,7 @@ from simulator.problem import ProblemConfig, as_float_array
 from simulator.tariff import Tariff
 
 __all__ = [
+    "MAX_WINDOW_DAYS",
     "TRANSITION_CACHE_BLOCKS",
     "Band",
     "DayOptimum",
@@ -164,10 +165,14 @@ __all__ = [
     "Plan",
     "ScheduleBlock",
     "TariffLike",
+    "WindowOptimum",
     "check_tariff",
+    "check_window_days",
     "clear_transition_cache",
+    "day_windows",
     "optimum_days",
     "optimum_schedule",
+    "optimum_windows",
     "plan_schedule",
     "schedule_policy",
     "step_prices",
@@ -1768,6 +1773,170 @@ def optimum_days(
             )
             if progress is not None:
                 progress(1)
+    return results
+
+
+# ---------------------------------------------------------------------- windows of days
+#: The longest window of the multi-day optimum (days).
+MAX_WINDOW_DAYS = 7
+
+
+def check_window_days(horizon_days: object) -> int:
+    """``horizon_days`` as a whole number of days in 1 … :data:`MAX_WINDOW_DAYS`;
+    ``InputError`` naming it otherwise."""
+    if isinstance(horizon_days, bool) or not isinstance(horizon_days, int | np.integer):
+        raise InputError(f"horizon_days {horizon_days!r}: give a whole number of days")
+    if not 1 <= int(horizon_days) <= MAX_WINDOW_DAYS:
+        raise InputError(
+            f"horizon of {horizon_days} days: the multi-day optimum plans 1 to "
+            f"{MAX_WINDOW_DAYS} days"
+        )
+    return int(horizon_days)
+
+
+def day_windows(
+    dates: Sequence[pd.Timestamp], chosen: Sequence[int], horizon_days: int
+) -> list[list[int]]:
+    """``chosen`` (episode indices, in their order) cut into windows of up to
+    ``horizon_days`` consecutive calendar days: a window ends after ``horizon_days`` days
+    or before a day that does not follow the one before (a gap in the data, or days not
+    in order). The last window of a period may be shorter."""
+    windows: list[list[int]] = []
+    one_day = pd.Timedelta(days=1)
+    for i in chosen:
+        last = windows[-1] if windows else None
+        if last and len(last) < horizon_days and dates[i] == dates[last[-1]] + one_day:
+            last.append(i)
+        else:
+            windows.append([i])
+    return windows
+
+
+@dataclass(frozen=True, eq=False)
+class WindowOptimum:
+    """The optimum of a window of consecutive operating days, beside the record.
+
+    Attributes
+    ----------
+    days, dates
+        The window's episode indices and ISO dates.
+    initial_level_m, initial_action
+        The recorded level at the first day's 00:00 (m) and the action the record ran
+        before it (0 = NOP; 0 if the window starts with all pumps off).
+    recorded_end_level_m
+        The recorded level at the 00:00 after the last day (m): the terminal level.
+    recorded_energy_kwh
+        The operators' logged energy of the window (kWh).
+    schedule
+        The window's optimum re-simulated in EPANET over the whole window; its
+        :attr:`~OptimumSchedule.days` hold one row per day.
+    steps_per_day
+        Engine steps in a day.
+    """
+
+    days: tuple[int, ...]
+    dates: tuple[str, ...]
+    initial_level_m: float
+    initial_action: int
+    recorded_end_level_m: float
+    recorded_energy_kwh: float
+    schedule: OptimumSchedule
+    steps_per_day: int
+
+    def day_actions(self) -> NDArray[np.int64]:
+        """``(days, steps)``: the schedule cut into its days."""
+        return self.schedule.plan.actions.reshape(len(self.days), self.steps_per_day)
+
+    def day_starts(self) -> list[tuple[float, int]]:
+        """Per day: the re-simulated level at its 00:00 (m) and the action running just
+        before it (the first day: the window's start)."""
+        trace, n = self.schedule.trace, self.steps_per_day
+        result = [(self.initial_level_m, self.initial_action)]
+        for d in range(1, len(self.days)):
+            result.append((float(trace.tank_level_end_m[d * n - 1]), int(trace.action[d * n - 1])))
+        return result
+
+
+def optimum_windows(
+    dataset: Dataset,
+    split: str | None = "eval",
+    days: Sequence[int | str] | None = None,
+    *,
+    horizon_days: int = MAX_WINDOW_DAYS,
+    recorded_running_pump: bool = True,
+    config: OptimumConfig | None = None,
+    tariff_per_kwh: TariffLike = None,
+    network: NetworkSource = None,
+    engine_config: EngineConfig | None = None,
+    problem: ProblemConfig | None = None,
+    model: PumpModel | None = None,
+    progress: Callable[[int], object] | None = None,
+) -> list[WindowOptimum]:
+    r"""The multi-day optimum: the chosen days cut into windows of ``horizon_days``
+    consecutive days (:func:`day_windows`), each solved as one horizon by the same DP.
+
+    A window starts at its first day's recorded 00:00 level with the action the record
+    ran just before it (``recorded_running_pump``; else all pumps off, as
+    :func:`optimum_days` starts a day), no pump started and the quality flag down, faces
+    the recorded demand of its days and must end at or above the recorded level at the
+    00:00 after its last day (the terminal penalty of the module docstring,
+    :math:`V_K(h) = 100\,M \max(0, h_{end} - h)`: 10⁸ per m short, far above the value of
+    stored water — ≈ 0.2 kWh/m³ · 1,600 m² ≈ 300 kWh per m — so it binds as a
+    constraint; the polish then trims the end to within millimetres of it). The levels
+    at the midnights inside a window are free; at each midnight the set of pumps started
+    today and the quality flag reset, so each pump starts at most once per day and every
+    day must dip below the quality level. ``horizon_days = 1`` with
+    ``recorded_running_pump = False`` is :func:`optimum_days` (the same schedules).
+
+    Bad input is refused before any solve: ``horizon_days`` outside 1 …
+    :data:`MAX_WINDOW_DAYS`, or a period with fewer days than ``horizon_days``. Parameters
+    as :func:`optimum_days`; ``progress`` is called with the days of each window solved.
+    """
+    horizon_days = check_window_days(horizon_days)
+    config = config or OptimumConfig()
+    problem = problem or ProblemConfig()
+    episodes = DayEpisodes(dataset.frame, split, problem)
+    chosen = list(range(len(episodes))) if days is None else [episodes.index_of(d) for d in days]
+    if len(chosen) < horizon_days:
+        raise InputError(
+            f"the period has {len(chosen)} days, fewer than the multi-day optimum's horizon "
+            f"of {horizon_days} days: give at least {horizon_days} days or a shorter horizon"
+        )
+    windows = day_windows(episodes.dates, chosen, horizon_days)
+    tariff = check_tariff(tariff_per_kwh)
+    wn = network if isinstance(network, WaterNetworkModel) else build_network(network)
+    model = model or pump_model(wn, engine_config)
+    energy = dataset.frame["energy_kwh"].to_numpy(dtype=float)
+    per_day = problem.episode_steps
+    window_config = replace(config, max_horizon_hours=24.0 * horizon_days)
+    results: list[WindowOptimum] = []
+    with HydraulicEngine(wn, engine_config) as engine:
+        for window in windows:
+            first, last = window[0], window[-1]
+            history = episodes.history(first)[0]
+            running = int(history[-1]) if recorded_running_pump and len(history) else 0
+            state = CheckedState(
+                episodes.dates[first], check_level(model, episodes.initial_level(first),
+                "recorded start level"), running, 0, False,
+            )  # fmt: skip
+            terminal = check_level(model, episodes.recorded_end_level(last), "recorded end level")
+            demand = np.concatenate([episodes.demand(i) for i in window])
+            schedule = _optimum(model, state, demand, terminal, tariff, window_config, engine)
+            start = int(episodes.starts[first])
+            results.append(
+                WindowOptimum(
+                    days=tuple(window),
+                    dates=tuple(str(episodes.dates[i].date()) for i in window),
+                    initial_level_m=state.level_m,
+                    initial_action=running,
+                    recorded_end_level_m=terminal,
+                    recorded_energy_kwh=float(energy[start : start + per_day * len(window)].sum()),
+                    schedule=schedule,
+                    steps_per_day=per_day,
+                )
+            )
+            if progress is not None:
+                progress(len(window))
     return results
 
 
