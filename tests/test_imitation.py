@@ -265,10 +265,11 @@ def small_set(generated, tmp_path_factory):
 @pytest.mark.parametrize("algo", ["bc", "fbc", "topr"])
 def test_the_train_command_runs_each_baseline(algo, small_set, tmp_path, capsys) -> None:
     out = tmp_path / algo
+    # each flag to the algorithm that uses it (the others refuse it: test_cli_unused_options)
+    own = {"bc": [], "fbc": ["--fbc-quantile", "15"], "topr": ["--behaviour-steps", "8"]}[algo]
     status = main(
         ["train", "--algo", algo, "--steps", "12", "--log-every", "6", "--checkpoint-every",
-         "6", "--eval-days", "1", "--fbc-quantile", "15", "--behaviour-steps", "8",
-         "--data", str(small_set), "--out", str(out)]
+         "6", "--eval-days", "1", *own, "--data", str(small_set), "--out", str(out)]
     )  # fmt: skip
     captured = capsys.readouterr()
     printed = captured.out

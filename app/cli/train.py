@@ -1,11 +1,22 @@
-"""``pumpsched train``: an offline learner on a data set's transitions (a resumable job)."""
+"""``pumpsched train``: an offline learner on a data set's transitions (a resumable job).
+
+The options are :class:`policies.training.TrainConfig`'s: a flag not given leaves its
+default (``--help`` shows it, read from TrainConfig), and a flag the run would not use is
+refused before any work, by the rule the service applies to a run's ``options``
+(:func:`train_config`, :func:`policies.training.unused_option`).
+"""
 
 from __future__ import annotations
 
 import argparse
+import ast
+import importlib.util
 import json
 import logging
 import sys
+from collections.abc import Callable
+from functools import cache
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from app.cli.common import Commands
@@ -14,7 +25,26 @@ from simulator.errors import InputError
 if TYPE_CHECKING:
     from tqdm import tqdm
 
-__all__ = ["register"]
+    from policies.training import TrainConfig
+
+__all__ = ["register", "train_config"]
+
+#: The fields of :class:`policies.training.TrainConfig` that ``train`` sets from the
+#: arguments of the same name (``--k-days`` → ``k_days``). A flag not given is None and
+#: leaves TrainConfig's own default: the defaults live there only, and a flag given is an
+#: option the user set, which :func:`policies.training.unused_option` refuses when the run
+#: would ignore it.
+CONFIG_FLAGS: tuple[str, ...] = (
+    "rho", "k", "k_candidates", "k_days", "subsample", "fbc_quantile", "behaviour_steps",
+    "decision_minutes", "n_step", "sets", "learning_rate", "batch_size", "target_tau",
+    "target_update_interval", "encoder", "lr_schedule", "huber_delta", "cql_alpha",
+    "select_every", "select_days", "fill_from",
+)  # fmt: skip
+#: The fields every run takes (given or defaulted by the parser): never "unused".
+_RUN_FLAGS = ("algo", "reward", "replay", "steps", "seed", "checkpoint_every", "log_every",
+              "eval_every", "eval_days")  # fmt: skip
+#: In a help text, TrainConfig's default of the option (filled in by :class:`_HelpDefaults`).
+DEFAULT = "{default}"
 
 
 def _k_option(text: str) -> int | None:
@@ -34,6 +64,103 @@ def _k_candidates(text: str) -> tuple[int, ...]:
         raise InputError(
             f"--k-candidates {text!r}: give comma-separated positive integers (1,3,5)"
         ) from None
+
+
+def _sets(text: str) -> tuple[str, ...]:
+    return tuple(s.strip() for s in text.split(",") if s.strip())
+
+
+def _module_tree(module: str) -> ast.Module:
+    spec = importlib.util.find_spec(module)
+    if spec is None or spec.origin is None:
+        raise LookupError(f"{module}: no source found")
+    return ast.parse(Path(spec.origin).read_text(encoding="utf-8"))
+
+
+def _constant(module: str, name: str) -> object:
+    """The value of the module-level constant ``name`` of ``module``'s source (followed
+    through a ``from … import name``)."""
+    for node in _module_tree(module).body:
+        if isinstance(node, ast.AnnAssign | ast.Assign) and node.value is not None:
+            targets = [node.target] if isinstance(node, ast.AnnAssign) else node.targets
+            if any(isinstance(t, ast.Name) and t.id == name for t in targets):
+                return ast.literal_eval(node.value)
+        if isinstance(node, ast.ImportFrom) and node.module is not None:
+            for alias in node.names:
+                if (alias.asname or alias.name) == name:
+                    return _constant(node.module, alias.name)
+    raise LookupError(f"{module}.{name}: no such constant")
+
+
+@cache
+def config_defaults() -> dict[str, object]:
+    """The field defaults of :class:`policies.training.TrainConfig`, read from the
+    source of :mod:`policies.training` instead of imported: importing it loads torch, and
+    ``--help`` loads nothing heavy (``tests/test_cli_imports.py``). A default naming a
+    constant (``DEFAULT_K_CANDIDATES``) is looked up where the module has it from.
+    ``tests/test_cli_unused_options.py`` checks these against ``dataclasses.fields``."""
+    module = "policies.training"
+    for node in _module_tree(module).body:
+        if isinstance(node, ast.ClassDef) and node.name == "TrainConfig":
+            defaults: dict[str, object] = {}
+            for item in node.body:
+                if (
+                    isinstance(item, ast.AnnAssign)
+                    and isinstance(item.target, ast.Name)
+                    and item.value is not None
+                ):
+                    value = item.value
+                    defaults[item.target.id] = (
+                        _constant(module, value.id)
+                        if isinstance(value, ast.Name)
+                        else ast.literal_eval(value)
+                    )
+            return defaults
+    raise LookupError(f"{module}.TrainConfig: not found")
+
+
+def _shown(name: str, value: object) -> str:
+    if name == "k" and value is None:
+        return "auto"
+    if isinstance(value, tuple | list):
+        return ",".join(str(v) for v in value)
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
+
+
+class _HelpDefaults(argparse.HelpFormatter):
+    """Fills :data:`DEFAULT` in a help text with TrainConfig's default of the option, when
+    the help is shown (:func:`config_defaults`)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = super()._get_help_string(action)
+        if text is not None and DEFAULT in text:
+            text = text.replace(DEFAULT, _shown(action.dest, config_defaults()[action.dest]))
+        return text
+
+
+def train_config(args: argparse.Namespace) -> TrainConfig:
+    """The run of ``args``: TrainConfig of the options given (the others at its defaults),
+    refused (:class:`InputError` naming the flag) when TrainConfig refuses a value or when
+    the run would not use an option given (:func:`policies.training.unused_option`:
+    ``--k 5: rem with pi1 does not use it (only simil-rem with pi1 or pi2); leave it
+    out``). Nothing is read: this runs before any work."""
+    from policies.training import TrainConfig, unused_option
+
+    parse: dict[str, Callable[[str], Any]] = {
+        "k": _k_option, "k_candidates": _k_candidates, "sets": _sets,
+    }  # fmt: skip
+    given: dict[str, Any] = {
+        name: parse[name](value) if name in parse else value
+        for name in CONFIG_FLAGS
+        if (value := getattr(args, name)) is not None
+    }
+    config = TrainConfig(**{name: getattr(args, name) for name in _RUN_FLAGS}, **given)
+    found = unused_option(config, list(given))
+    if found is not None:
+        raise InputError(found[1])
+    return config
 
 
 class _PhaseBars(logging.Handler):
@@ -69,24 +196,10 @@ def _train(args: argparse.Namespace) -> None:
     from tqdm import tqdm
 
     from policies.simil import KSelection
-    from policies.training import TrainConfig, train
+    from policies.training import train
     from simulator.files import json_safe
 
-    config = TrainConfig(
-        algo=args.algo, reward=args.reward, replay=args.replay, steps=args.steps,
-        seed=args.seed, checkpoint_every=args.checkpoint_every, log_every=args.log_every,
-        eval_every=args.eval_every, eval_days=args.eval_days, rho=args.rho,
-        k=_k_option(args.k), k_candidates=_k_candidates(args.k_candidates),
-        k_days=args.k_days, subsample=args.subsample, fbc_quantile=args.fbc_quantile,
-        behaviour_steps=args.behaviour_steps, decision_minutes=args.decision_minutes,
-        n_step=args.n_step,
-        sets=tuple(s.strip() for s in (args.sets or "").split(",") if s.strip()),
-        learning_rate=args.learning_rate, batch_size=args.batch_size,
-        target_tau=args.target_tau, target_update_interval=args.target_update_interval,
-        encoder=args.encoder, lr_schedule=args.lr_schedule, huber_delta=args.huber_delta,
-        cql_alpha=args.cql_alpha, select_every=args.select_every, select_days=args.select_days,
-        fill_from=args.fill_from,
-    )  # fmt: skip
+    config = train_config(args)  # before any work: a bad option first
     phases = _PhaseBars()
     logger = logging.getLogger("policies.training")
     logger.addHandler(phases)
@@ -181,6 +294,7 @@ def register(commands: Commands) -> None:
     """Add ``train``."""
     tr = commands.add_parser(
         "train",
+        formatter_class=_HelpDefaults,
         help="train an offline learner on a data set's transitions (resumable job)",
         description=(
             "Train DQN, Double DQN, REM or discrete BCQ, the imitation baselines BC, "
@@ -232,32 +346,35 @@ def register(commands: Commands) -> None:
         help="eval-year days per evaluation (default 7; 0: none)",
     )  # fmt: skip
     tr.add_argument(
-        "--rho", type=float, default=1.0, metavar="R",
-        help="simil-rem: weight of the density bonus, r' = r + R·η (paper: 0, 1, 5; default 1)",
+        "--rho", type=float, metavar="R",
+        help="simil-rem: weight of the density bonus, r' = r + R·η (paper: 0, 1, 5; default "
+        f"{DEFAULT})",
     )  # fmt: skip
     tr.add_argument(
-        "--k", default="auto", metavar="K",
-        help="simil-rem: neighbours that vote, or auto (default: chosen by the k selection)",
+        "--k", metavar="K",
+        help=f"simil-rem: neighbours that vote, or auto (default {DEFAULT}: chosen by the k "
+        "selection)",
     )  # fmt: skip
     tr.add_argument(
-        "--k-candidates", default="1,3,5,9,15,25", metavar="LIST",
-        help="simil-rem: the k tried by --k auto (default 1,3,5,9,15,25)",
+        "--k-candidates", metavar="LIST",
+        help=f"simil-rem: the k tried by --k auto (default {DEFAULT})",
     )  # fmt: skip
     tr.add_argument(
-        "--k-days", type=int, default=28, metavar="D",
-        help="simil-rem: held-out training days rolled out to choose k (default 28)",
+        "--k-days", type=int, metavar="D",
+        help=f"simil-rem: held-out training days rolled out to choose k (default {DEFAULT})",
     )  # fmt: skip
     tr.add_argument(
-        "--subsample", type=int, default=10, metavar="MIN",
-        help="simil-rem: one demonstration every MIN minutes of the day (default 10)",
+        "--subsample", type=int, metavar="MIN",
+        help=f"simil-rem: one demonstration every MIN minutes of the day (default {DEFAULT})",
     )  # fmt: skip
     tr.add_argument(
-        "--fbc-quantile", type=float, default=10.0, metavar="Q",
-        help="fbc: clone the days whose return is in the top Q %% (default 10)",
+        "--fbc-quantile", type=float, metavar="Q",
+        help=f"fbc: clone the days whose return is in the top Q %% (default {DEFAULT})",
     )  # fmt: skip
     tr.add_argument(
-        "--behaviour-steps", type=int, default=0, metavar="N",
-        help="topr: updates of the BC model giving the behaviour policy (default 0: --steps)",
+        "--behaviour-steps", type=int, metavar="N",
+        help="topr: updates of the BC model giving the behaviour policy (default "
+        f"{DEFAULT}: --steps)",
     )  # fmt: skip
     tr.add_argument(
         "--decision-minutes", type=int, metavar="N",
