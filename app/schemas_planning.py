@@ -7,7 +7,12 @@ daylight saving time, the time of the SCADA logs). A time given with an offset (
 already. Answers give naive plant standard time. Every bound
 is a validation rule, so a bad value is a 422 whose ``loc`` names the field, never a 500:
 levels within the tank's range, demand finite in [0, 20,000] m³/h, pump names of the
-plant, horizons in (0, 48] h.
+plant, horizons in (0, 48] h. The request models validate strictly
+(:data:`app.schemas.REQUEST_CONFIG`), as the training-run and generation requests do: a
+number is a JSON number, not ``true`` nor ``"5"`` (an integer is a number where a float is
+asked for; ``"days": true`` is not one day), a flag is ``true`` or ``false``, and a
+tariff object's prices are numbers; a time is an ISO 8601 string (:data:`PlantTime`), not
+a number.
 """
 
 from __future__ import annotations
@@ -18,14 +23,14 @@ from typing import Annotated, Any, Literal
 from pydantic import (
     AfterValidator,
     BaseModel,
-    ConfigDict,
+    BeforeValidator,
     Field,
     field_validator,
     model_validator,
 )
 
 from app.models import Report, Schedule
-from app.schemas import JobState, ProgressOut
+from app.schemas import REQUEST_CONFIG, JobState, ProgressOut
 from policies.planning import MAX_DEMAND_M3H, MAX_HISTORY_STEPS, MAX_HORIZON_HOURS
 from simulator.errors import InputError
 from simulator.network import NOP, NetworkConfig, TankConfig
@@ -97,8 +102,23 @@ def _plant_time(value: datetime) -> datetime:
     return to_plant_time(value)
 
 
+def _time_text(value: object) -> object:
+    """A time is an ISO 8601 string (or a datetime, from Python): a JSON number would be
+    read as seconds since 1970 (``1717236000``) and ``true`` as one second after it."""
+    if isinstance(value, bool | int | float):
+        raise ValueError(
+            f"{value!r}: give an ISO 8601 time (2024-06-01T10:00), not a number or a boolean"
+        )
+    return value
+
+
 PumpName = Annotated[str, AfterValidator(_pump), Field(json_schema_extra={"enum": list(ACTIONS)})]
-PlantTime = Annotated[datetime, AfterValidator(_plant_time)]
+#: A time field: an ISO 8601 string. Lax (``strict=False``) in the strict request models,
+#: which would otherwise refuse every string (the API validates the decoded JSON as Python
+#: objects); a number is refused before (:func:`_time_text`).
+PlantTime = Annotated[
+    datetime, BeforeValidator(_time_text), Field(strict=False), AfterValidator(_plant_time)
+]
 LevelM = Annotated[float, Field(ge=_TANK.min_level_m, le=_TANK.max_level_m, allow_inf_nan=False)]
 DemandM3h = Annotated[float, Field(ge=0, le=MAX_DEMAND_M3H, allow_inf_nan=False)]
 PriceKwh = Annotated[float, Field(ge=0, le=1e6, allow_inf_nan=False)]
@@ -115,6 +135,37 @@ _FORECAST = (
 
 #: Most values of a tariff object's array (a year and a day of hourly prices).
 MAX_TARIFF_VALUES = 366 * 24
+
+
+#: Where a tariff object of each kind holds its prices.
+_PRICES_KEY = {"flat": "eur_kwh", "tou": "table_eur_kwh", "series": "prices_eur_mwh"}
+
+
+def _strict_prices(value: dict[str, Any]) -> None:
+    """A tariff object's prices are JSON numbers, as the request's own numbers are
+    (:meth:`Tariff.from_dict` reads ``"0.25"`` as 0.25 and a table of ``true`` as 1 €/kWh
+    an hour): ``eur_kwh``, each of ``table_eur_kwh`` (24, or 7 rows of 24) and the second
+    of each ``prices_eur_mwh`` pair. What is not of that shape is left to
+    :meth:`Tariff.from_dict`, which names it."""
+    key = _PRICES_KEY.get(str(value.get("kind")))
+    if key is None or key not in value:
+        return
+    prices: list[tuple[str, object]] = []
+    item = value[key]
+    if key == "eur_kwh":
+        prices.append((key, item))
+    elif isinstance(item, list):
+        for i, entry in enumerate(item):
+            if key == "prices_eur_mwh":
+                if isinstance(entry, list) and len(entry) == 2:
+                    prices.append((f"{key}[{i}][1]", entry[1]))
+            elif isinstance(entry, list):
+                prices += [(f"{key}[{i}][{j}]", price) for j, price in enumerate(entry)]
+            else:
+                prices.append((f"{key}[{i}]", entry))
+    for where, price in prices:
+        if isinstance(price, bool) or not isinstance(price, int | float):
+            raise ValueError(f"tariff.{where} {price!r}: give a number")
 
 
 def _tariff_object(value: dict[str, Any] | str | None) -> dict[str, Any] | None:
@@ -139,6 +190,7 @@ def _tariff_object(value: dict[str, Any] | str | None) -> dict[str, Any] | None:
                 raise ValueError(
                     f"tariff.{name}: {len(item):,} values, at most {MAX_TARIFF_VALUES:,}"
                 )
+        _strict_prices(value)
         try:
             Tariff.from_dict(value)
         except InputError as exc:
@@ -202,7 +254,7 @@ class _TariffIn(BaseModel):
 class HistoryIn(BaseModel):
     """The 1-min steps just before the timestamp, oldest first (at most 24 h)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = REQUEST_CONFIG
 
     pumps: list[PumpName] = Field(
         max_length=MAX_HISTORY_STEPS,
@@ -235,7 +287,7 @@ class HistoryIn(BaseModel):
 class _PlantIn(BaseModel):
     """Fields shared by a recommendation and a schedule request."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = REQUEST_CONFIG
 
     policy: str | None = Field(
         default=None, min_length=1, max_length=100, description=_POLICY, examples=["operator"]
@@ -464,7 +516,7 @@ class ScheduleOut(BaseModel):
 class ReportCreate(_TariffIn):
     """``POST /v1/reports``: compare policies on a period of a data set (a job)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = REQUEST_CONFIG
 
     dataset_id: str = Field(min_length=1, max_length=64, description="GET /v1/datasets")
     policies: list[Annotated[str, Field(min_length=1, max_length=100)]] = Field(

@@ -313,6 +313,96 @@ def test_a_number_is_a_json_number(
     accepted(api, url, good)
 
 
+# ------------------------------------------------------- strict numbers: the planning bodies
+RECOMMEND, SCHEDULES = "/v1/recommendations", "/v1/schedules"
+BOOLEAN = "Input should be a valid boolean"
+NOW = {"timestamp": "2024-07-15T18:00:00", "tank_level_m": 5.5, "demand_m3h": 900.5,
+       "policy": "operator"}  # fmt: skip
+PLAN = {"start": "2024-06-01T00:00:00", "initial_level_m": 5.5, "horizon_hours": 1.5,
+        "policy": "operator"}  # fmt: skip
+#: What each planning POST answers when it takes the request.
+TAKEN = {RECOMMEND: 200, SCHEDULES: 201, REPORTS: 202}
+TABLE = [0.125] * 24
+
+
+def stored(api: Api, url: str) -> int | None:
+    """The rows a planning POST writes (a recommendation writes none)."""
+    return None if url == RECOMMEND else total(api, url)
+
+
+def planning_body(url: str, dataset_id: str) -> dict[str, Any]:
+    return {RECOMMEND: NOW, SCHEDULES: PLAN}.get(url) or report(dataset_id, "recorded")
+
+
+@pytest.mark.parametrize(
+    ("url", "change", "loc", "message"),
+    [
+        (REPORTS, {"days": True}, ("days",), INTEGER),  # evaluated one day
+        (REPORTS, {"days": "1"}, ("days",), INTEGER),
+        (REPORTS, {"optimum": 0}, ("optimum",), BOOLEAN),
+        (REPORTS, {"tariff_eur_kwh": [*TABLE[:23], True]}, ("tariff_eur_kwh", 23), NUMBER),
+        (REPORTS, {"tariff": {"kind": "tou", "table_eur_kwh": [True] * 24}}, ("tariff",),
+         "tariff.table_eur_kwh[0] True: give a number"),  # 1 €/kWh an hour
+        (SCHEDULES, {"horizon_hours": True}, ("horizon_hours",), NUMBER),  # planned 1 h
+        (SCHEDULES, {"initial_level_m": "5"}, ("initial_level_m",), NUMBER),
+        (SCHEDULES, {"terminal_level_m": False}, ("terminal_level_m",), NUMBER),
+        (SCHEDULES, {"trajectory_minutes": "15"}, ("trajectory_minutes",), INTEGER),
+        (SCHEDULES, {"shield": 1}, ("shield",), BOOLEAN),
+        (SCHEDULES, {"start": 1717200000}, ("start",),  # seconds since 1970
+         "1717200000: give an ISO 8601 time (2024-06-01T10:00), not a number or a boolean"),
+        (SCHEDULES, {"tariff": {"kind": "flat", "eur_kwh": "0.25"}}, ("tariff",),
+         "tariff.eur_kwh '0.25': give a number"),
+        (SCHEDULES, {"tariff": {"kind": "series", "prices_eur_mwh": [["2024-06-01T00:00",
+                                                                      "80"]]}},
+         ("tariff",), "tariff.prices_eur_mwh[0][1] '80': give a number"),
+        (RECOMMEND, {"tank_level_m": True}, ("tank_level_m",), NUMBER),
+        (RECOMMEND, {"demand_m3h": "900"}, ("demand_m3h",), NUMBER),
+        (RECOMMEND, {"nearest": True}, ("nearest",), INTEGER),
+        (RECOMMEND, {"shield": "false"}, ("shield",), BOOLEAN),
+        (RECOMMEND, {"timestamp": True}, ("timestamp",), "True: give an ISO 8601 time"),
+        (RECOMMEND, {"demand_forecast_m3h": [900, "950"]}, ("demand_forecast_m3h", 1), NUMBER),
+        (RECOMMEND, {"demand_step_minutes": True}, ("demand_step_minutes",), INTEGER),
+        (RECOMMEND, {"history": {"pumps": ["NP2"], "tank_level_m": [True]}},
+         ("history", "tank_level_m", 0), NUMBER),
+    ],
+)  # fmt: skip
+def test_a_planning_number_is_a_json_number(
+    api: Api,
+    dataset_id: str,
+    url: str,
+    change: dict[str, Any],
+    loc: tuple[str | int, ...],
+    message: str,
+) -> None:
+    """The report, recommendation and schedule bodies as strict as the others: a 422 on
+    the field (loc), nothing written."""
+    before = stored(api, url)
+    answer = api.post(url, json={**planning_body(url, dataset_id), **change})
+    assert answer.status_code == 422, answer.text
+    errors = answer.json()["detail"]
+    assert [tuple(e["loc"]) for e in errors] == [("body", *loc)], errors
+    assert message in errors[0]["msg"], errors
+    assert stored(api, url) == before
+
+
+@pytest.mark.parametrize("url", [RECOMMEND, SCHEDULES, REPORTS])
+def test_a_planning_body_takes_integers_for_numbers_and_iso_times(
+    api: Api, dataset_id: str, url: str
+) -> None:
+    body = planning_body(url, dataset_id)
+    integers = {RECOMMEND: {"tank_level_m": 5, "demand_m3h": 900, "nearest": 3,
+                            "demand_forecast_m3h": [900, 950.5]},
+                SCHEDULES: {"initial_level_m": 5, "horizon_hours": 1, "shield": False,
+                            "start": "2024-06-01T00:00:00+02:00",
+                            "tariff": {"kind": "tou", "table_eur_kwh": [0, *TABLE[1:]]}},
+                REPORTS: {"days": 1, "tariff_eur_kwh": [1] * 24}}[url]  # fmt: skip
+    body = {**body, **integers}
+    before = stored(api, url)
+    answer = api.post(url, json=body)
+    assert answer.status_code == TAKEN[url], answer.text
+    assert stored(api, url) == (None if before is None else before + 1)
+
+
 # --------------------------------------------------------------------------- labels
 CONTROL = "String should match pattern '^[^\\x00-\\x1f\\x7f]*$'"
 
