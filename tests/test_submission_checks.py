@@ -27,6 +27,7 @@ from service_support import (
     copy_dataset,
     migrated_settings,
     save_policy,
+    scada_csv,
 )
 
 from app.artifacts import register_policy
@@ -414,6 +415,24 @@ def test_a_label_has_no_control_character(api: Api, dataset_id: str) -> None:
     accepted(api, REPORTS, report(dataset_id, "recorded", title="Spring — €, ü, 🚰"))
     refused(api, RUNS, {**run(dataset_id), "name": "spring\x00"}, "name", CONTROL)
     accepted(api, RUNS, {**run(dataset_id), "name": "spring — ü"})
+
+
+def test_an_uploaded_sets_name_has_no_control_character(api: Api, train_set: Dataset) -> None:
+    """As a generated set's: a 422 on name (before the log is read), no set registered."""
+    log = scada_csv(train_set, 1)
+    before = total(api, "/v1/datasets")
+    for name in ("spring\nlog", "spring\tlog", "spring\x7f"):
+        answer = api.post("/v1/datasets", files={"file": ("spring.csv", log, "text/csv")},
+                          data={"name": name})  # fmt: skip
+        assert answer.status_code == 422, answer.text
+        errors = answer.json()["detail"]
+        assert [(e["loc"], e["msg"]) for e in errors] == [(["body", "name"], CONTROL)], errors
+    assert total(api, "/v1/datasets") == before
+    answer = api.post("/v1/datasets", files={"file": ("spring.csv", log, "text/csv")},
+                      data={"name": "spring — ü, 🚰"})  # fmt: skip
+    assert answer.status_code == 201, answer.text
+    assert answer.json()["name"] == "spring — ü, 🚰"
+    assert total(api, "/v1/datasets") == before + 1
 
 
 # --------------------------------------------------------------------------- reports

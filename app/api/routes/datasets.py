@@ -18,7 +18,7 @@ from app.api.deps import (
     WriteSessionDep,
 )
 from app.api.responses import errors
-from app.schemas import DataSetGenerate, DataSetJobOut, DataSetOut, Page
+from app.schemas import NO_CONTROL, DataSetGenerate, DataSetJobOut, DataSetOut, Page
 from simulator.scada import ImportConfig
 
 __all__ = ["router"]
@@ -46,7 +46,10 @@ def upload_dataset(
             "on/off column per pump), demand_m3h and/or flow_m3h, optional power_kw"
         ),
     ],
-    name: Annotated[str | None, Form(max_length=200, description="label")] = None,
+    name: Annotated[
+        str | None,
+        Form(max_length=200, pattern=NO_CONTROL, description="label (no control characters)"),
+    ] = None,
     repair: Annotated[
         bool, Form(description="drop bad rows and fill gaps instead of refusing the log")
     ] = False,
@@ -72,8 +75,10 @@ def upload_dataset(
     """Import a SCADA log through the validated importer of ``pumpsched data import``.
 
     A bad row refuses the whole log (422 naming its lines) unless ``repair``; nothing is
-    written then. The set is registered at once; a set of at least 8 training days also
-    gets a job that trains its demand forecaster (``forecaster`` in the answer: its state).
+    written then. A ``name`` with a control character (a line break, a NUL …) is a 422 on
+    ``name`` before the log is read, as a generated set's. The set is registered at once;
+    a set of at least 8 training days also gets a job that trains its demand forecaster
+    (``forecaster`` in the answer: its state).
     """
     config = ImportConfig(max_gap_minutes=max_gap_minutes, max_fill_minutes=max_fill_minutes)
     row = datasets.import_upload(
