@@ -1,6 +1,7 @@
 r"""The perfect-foresight optimum: the cheapest pump schedule that keeps every constraint.
 
-Given the demand of a horizon (a day for the evaluation, up to 48 h for the REST API's
+Given the demand of a horizon (a day for the evaluation, a window of up to 7 days for
+the multi-day optimum :func:`optimum_windows`, up to 48 h for the REST API's
 ``POST /v1/schedules`` with policy ``optimum``) and the plant's state at its start, the
 schedule of least energy — or least cost under a time-of-use tariff — that keeps
 
