@@ -462,6 +462,15 @@ def test_data_transitions_refuses_bad_options_before_any_work(objective_set, cap
     assert main(["data", "transitions", str(objective_set), "--reward", "energy",
                  "--sets", "operators,fill", "--fill-copies", "0"]) == 2  # fmt: skip
     assert "--fill-copies 0: give a positive integer" in capsys.readouterr().err
+    assert main(["data", "transitions", str(objective_set), "--reward", "pi1",
+                 "--observation-version", "3"]) == 2  # fmt: skip
+    assert "--observation-version is for the objective rewards" in capsys.readouterr().err
+    assert main(["data", "transitions", str(objective_set), "--reward", "energy",
+                 "--band-sides", "above"]) == 2  # fmt: skip
+    assert "--band-sides: only observation version 3" in capsys.readouterr().err
+    assert main(["data", "transitions", str(objective_set), "--reward", "energy",
+                 "--observation-version", "3", "--band-sides", "top"]) == 2  # fmt: skip
+    assert "band_sides ('top',): give one or both of above, below" in capsys.readouterr().err
 
 
 def test_train_prints_the_served_candidate_and_refuses_bad_selection_options(

@@ -180,10 +180,9 @@ def _objective_transitions(args: argparse.Namespace, dataset: Dataset, plant: Pl
     if args.band_sides is not None and args.observation_version < 3:
         raise InputError("--band-sides: only observation version 3 observes the band")
     if args.observation_version >= 3:  # it observes the band the reward penalises
-        sides = {} if args.band_sides is None else {"band_sides": _names(args.band_sides)}
-        decision = replace(
-            decision, version=args.observation_version, band_m=objective.band_m, **sides
-        )
+        decision = replace(decision, version=args.observation_version, band_m=objective.band_m)
+        if args.band_sides is not None:
+            decision = replace(decision, band_sides=_names(args.band_sides))
     t0 = time.perf_counter()
     bars: dict[str, tqdm[Any]] = {}
 
@@ -236,6 +235,7 @@ def _data_transitions(args: argparse.Namespace) -> None:
     for name, default in (
         ("decision_minutes", 15), ("copies", 8), ("epsilon", 0.2), ("policy", None),
         ("band", None), ("fill_copies", None), ("fill_window", None), ("fill_levels", None),
+        ("observation_version", OBSERVATION_VERSION), ("band_sides", None),
     ):  # fmt: skip
         if getattr(args, name) != default:
             raise InputError(
