@@ -5,7 +5,10 @@ policies over one period, with their provenance, and writes into a new directory
 
 ``report.json``
     every total of every policy with its ``safe`` flag (:func:`is_safe`: no day broke the
-    tank's limits), the gap to the optimum, the per-algorithm table (mean ± std over
+    tank's limits), the gap to the optimum, with a multi-day optimum (``optimum:Nd``) the
+    gap to it in percentage points of the record (``gap_to_multiday_optimum_pp``: the
+    policy's energy vs the record minus the multi-day optimum's, both stored-water
+    corrected), the per-algorithm table (mean ± std over
     seeds), the best learned policy unshielded and the best behind the shield (each by
     :func:`best_policy`), the best policy's action shares and the paper's Tables 2 and 3;
 ``report.html``
@@ -111,9 +114,18 @@ def _mean_std(values: Sequence[float]) -> dict[str, float | int]:
 
 
 def report_summary(
-    results: Sequence[PolicyResult], optimum: Evaluation | None = None
+    results: Sequence[PolicyResult],
+    optimum: Evaluation | None = None,
+    multiday_optimum: Evaluation | None = None,
 ) -> dict[str, Any]:
     """The numbers of the report (JSON data): see the module docstring.
+
+    ``optimum`` is the per-day optimum (:func:`policies.catalog.evaluate_optimum`), the
+    bound of a policy that plans each day on its own; ``multiday_optimum`` the multi-day
+    one (:func:`policies.catalog.evaluate_optimum_windows`), the bound of plans that cross
+    midnight. Its per-day energies shift water between the days of a window, so its gap
+    is the period's: ``gap_to_multiday_optimum_pp`` = the policy's ``energy_vs_recorded_pct``
+    − the multi-day optimum's (percentage points of the recorded energy).
 
     Raises
     ------
@@ -127,9 +139,11 @@ def report_summary(
     if len(set(names)) != len(names):
         raise InputError(f"report: policy names must be distinct, got {names}")
     dates = results[0].evaluation.days["date"].tolist()
-    for r in [*results[1:], *([] if optimum is None else [PolicyResult(optimum, "optimum")])]:
+    bounds = [PolicyResult(b, "bound") for b in (optimum, multiday_optimum) if b is not None]
+    for r in [*results[1:], *bounds]:
         if r.evaluation.days["date"].tolist() != dates:
             raise InputError(f"report: {r.name!r} was evaluated on other days than {names[0]!r}")
+    multiday = None if multiday_optimum is None else multiday_optimum.totals()
     policies: dict[str, Any] = {}
     for r in results:
         totals = r.evaluation.totals()
@@ -151,6 +165,10 @@ def report_summary(
                 "p5": float(np.percentile(gap, 5)),
                 "p95": float(np.percentile(gap, 95)),
             }
+        if multiday is not None:
+            entry["gap_to_multiday_optimum_pp"] = float(
+                totals["energy_vs_recorded_pct"] - multiday["energy_vs_recorded_pct"]
+            )
         policies[r.name] = entry
     groups: dict[tuple[str, str], list[PolicyResult]] = {}
     for r in results:
@@ -169,6 +187,10 @@ def report_summary(
         if optimum is not None:
             row["gap_to_optimum_pct"] = _mean_std(
                 [policies[m.name]["gap_to_optimum_pct"] for m in members]
+            )
+        if multiday is not None:
+            row["gap_to_multiday_optimum_pp"] = _mean_std(
+                [policies[m.name]["gap_to_multiday_optimum_pp"] for m in members]
             )
         table_2.append(row)
     learned = [r for r in results if r.algo is not None]
@@ -196,6 +218,8 @@ def report_summary(
     }
     if optimum is not None:
         summary["optimum"] = optimum.totals()
+    if multiday is not None:
+        summary["multiday_optimum"] = multiday
     return summary
 
 
@@ -211,8 +235,10 @@ def _charts(
     optimum: Evaluation | None,
     summary: Mapping[str, Any],
     folder: Path,
+    multiday_optimum: Evaluation | None = None,
 ) -> None:
-    evaluations = [r.evaluation for r in results] + ([optimum] if optimum is not None else [])
+    bounds = [b for b in (optimum, multiday_optimum) if b is not None]
+    evaluations = [r.evaluation for r in results] + bounds
     fig, ax = plt.subplots(figsize=(9, 3.6))
     first = results[0].evaluation.days
     x = np.arange(len(first))
@@ -297,6 +323,8 @@ def _pm(stats: Mapping[str, float] | None) -> str:
 def _page(summary: Mapping[str, Any], folder: Path, title: str) -> str:
     policies = summary["policies"]
     has_gap = "optimum" in summary
+    multiday = summary.get("multiday_optimum")
+    has_multiday = multiday is not None
     has_cost = any("corrected_cost_eur" in p for p in policies.values())
     overview = _table(
         [
@@ -309,6 +337,7 @@ def _page(summary: Mapping[str, Any], folder: Path, title: str) -> str:
             "raw vs real world %",
             "kWh/m³",
             *(["gap to optimum %"] if has_gap else []),
+            *(["gap to the multi-day optimum (pp)"] if has_multiday else []),
             "violating days",
             "min below 3 m",
             "overflow min",
@@ -327,6 +356,7 @@ def _page(summary: Mapping[str, Any], folder: Path, title: str) -> str:
                 p["raw_energy_vs_recorded_pct"],
                 p["kwh_per_m3"],
                 *([p["gap_to_optimum_pct"]] if has_gap else []),
+                *([p["gap_to_multiday_optimum_pp"]] if has_multiday else []),
                 p["violating_days"],
                 p["minutes_below_safety"],
                 p["minutes_overflow"],
@@ -364,6 +394,14 @@ def _page(summary: Mapping[str, Any], folder: Path, title: str) -> str:
         for name in CHARTS
     )
     period = f"{summary['period']} period, {summary['days']} days"
+    bound = (
+        ""
+        if multiday is None
+        else f"""<p>The multi-day optimum {html.escape(str(multiday["policy"]))} (the bound of
+plans that cross midnight): {_fmt(multiday["corrected_energy_kwh"])} kWh corrected,
+{_fmt(multiday["energy_vs_recorded_pct"])} % vs real world; a policy's gap to it is its
+"vs real world %" minus that (percentage points).</p>"""
+    )
     span = f"{summary['first_day']} – {summary['last_day']}"
     return f"""<!doctype html>
 <html lang="en"><head><meta charset="utf-8"><title>{html.escape(title)}</title>
@@ -378,7 +416,7 @@ figure {{ margin: 1em 0; }} img {{ max-width: 100%; }}
 <p>{html.escape(period)} ({html.escape(span)}). Energy is corrected for the water left in
 the tank at the end of each day (priced at the cheapest pump's kWh/m³); "vs real world"
 compares it with the recorded operation of the same days.</p>
-<h2>Policies</h2>{overview}
+<h2>Policies</h2>{overview}{bound}
 <h2>Energy vs real world by algorithm (the paper's Table 2)</h2>{table_2}
 <h2>Action shares (the paper's Table 3)</h2>
 <p>Best learned policy unshielded: {_fmt(summary["best_unshielded"])}; best behind the
@@ -418,8 +456,10 @@ def write_report(
     optimum: Evaluation | None = None,
     title: str = "pumpsched comparison report",
     overwrite: bool = False,
+    multiday_optimum: Evaluation | None = None,
 ) -> dict[str, Any]:
-    """Write the report of ``results`` (and the optimum) into ``out_dir``; returns its summary.
+    """Write the report of ``results`` (and the per-day and multi-day optimum, the bounds
+    of :func:`report_summary`) into ``out_dir``; returns its summary.
 
     Raises
     ------
@@ -428,14 +468,14 @@ def write_report(
         :func:`report_summary` names. Nothing is left behind on error.
     """
     out = check_report_directory(out_dir, overwrite)
-    summary = report_summary(results, optimum)
+    summary = report_summary(results, optimum, multiday_optimum)
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{out.name}-", dir=out.parent))
     staging.chmod(0o755)  # mkdtemp makes it private; a report is for reading
     try:
         charts = staging / "charts"
         charts.mkdir()
-        _charts(results, optimum, summary, charts)
+        _charts(results, optimum, summary, charts, multiday_optimum)
         text = json.dumps(json_safe(summary), indent=2, allow_nan=False, default=str)
         (staging / "report.json").write_text(text + "\n")
         (staging / "report.html").write_text(_page(summary, charts, title))

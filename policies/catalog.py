@@ -26,7 +26,8 @@ a path
     shield (:class:`~policies.shield.SafetyShield`).
 
 :func:`evaluate_spec` evaluates one spec on days of a data set; :func:`describe_policy`
-gives a spec's provenance without evaluating it.
+gives a spec's provenance without evaluating it; :func:`check_specs` resolves a list of
+specs for a period of a given length before any of them is evaluated.
 """
 
 from __future__ import annotations
@@ -59,6 +60,7 @@ __all__ = [
     "OPTIMUM",
     "SHIELD_PREFIX",
     "PolicyInfo",
+    "check_specs",
     "describe_policy",
     "evaluate_optimum",
     "evaluate_optimum_windows",
@@ -188,6 +190,44 @@ def load_policy(spec: str) -> tuple[Policy | str, PolicyInfo]:
 def describe_policy(spec: str) -> PolicyInfo:
     """The provenance of ``spec`` (loads the artifact)."""
     return load_policy(spec)[1]
+
+
+def check_specs(specs: Sequence[str], days: int) -> list[PolicyInfo]:
+    """Resolve every spec of ``specs`` for a period of ``days`` days before any policy is
+    evaluated (:func:`describe_policy`: an unknown name, a missing or unreadable file, a
+    bad ``mpc`` or ``optimum`` option) and check that each multi-day optimum's window fits
+    the period (``optimum:Nd`` needs at least N days). Returns the specs' provenance.
+
+    Raises
+    ------
+    InputError
+        Naming the first spec at fault; also for two specs of one policy name.
+    """
+    infos: list[PolicyInfo] = []
+    for spec in specs:
+        try:
+            info = describe_policy(spec)
+        except InputError as error:
+            text = str(error)
+            raise (error if repr(spec.strip()) in text else InputError(
+                f"policy {spec.strip()!r}: {text}")) from None  # fmt: skip
+        window = optimum_window_days(spec)
+        if window is not None and window > days:
+            raise InputError(
+                f"policy {spec.strip()!r}: the multi-day optimum plans windows of {window} "
+                f"days and the period has {days}: evaluate at least {window} days, or give "
+                f"a window of at most {days} (optimum:{days}d)"
+            )
+        infos.append(info)
+    names = [info.name for info in infos]
+    for i, name in enumerate(names):
+        if name in names[:i]:
+            first = specs[names.index(name)].strip()
+            raise InputError(
+                f"policies {first!r} and {specs[i].strip()!r} have one name, {name!r}: "
+                "give policies of distinct names"
+            )
+    return infos
 
 
 def evaluate_optimum(

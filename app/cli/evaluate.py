@@ -19,13 +19,29 @@ if TYPE_CHECKING:
 __all__ = ["DRAINED_RAW_PCT", "register", "warn_unsafe"]
 
 
-def _eval_setup(args: argparse.Namespace) -> tuple[Dataset, Any, range | None]:
+def _eval_setup(
+    args: argparse.Namespace, specs: list[str] | None = None
+) -> tuple[Dataset, Any, range | None]:
+    """The data set, evaluation config and days of ``evaluate`` and ``report``, every
+    input checked before any policy runs: ``--days``, the period's complete days, and each
+    spec of ``specs`` (default ``--policies``) resolved by the catalog
+    (:func:`policies.catalog.check_specs`: an unknown spec, a bad option, an ``optimum:Nd``
+    longer than the days evaluated, two policies of one name), and for ``report`` its
+    ``--multiday-optimum``."""
+    from policies.catalog import check_specs
     from policies.evaluation import EvalConfig
+    from policies.optimum import check_window_days
     from simulator.dataset import read_dataset
     from simulator.env import complete_day_starts, missing_days_message
 
     if args.days is not None and args.days < 1:
         raise InputError(f"--days {args.days}: give at least 1 (or leave it out: every day)")
+    window = getattr(args, "multiday_optimum", None)
+    if window is not None:
+        try:
+            check_window_days(window)
+        except InputError as exc:
+            raise InputError(f"--multiday-optimum {window}: {exc}") from None
     config = EvalConfig(split=None if args.period == "all" else args.period,
                         tariff=tariff(args.tariff))  # fmt: skip
     dataset = read_dataset(args.data)
@@ -37,6 +53,17 @@ def _eval_setup(args: argparse.Namespace) -> tuple[Dataset, Any, range | None]:
         raise InputError(
             f"--days {args.days}: the {args.period} period of {args.data} has {available} "
             "complete days"
+        )
+    count = available if args.days is None else args.days
+    try:
+        check_specs(args.policies if specs is None else specs, count)
+    except InputError as exc:
+        raise InputError(f"--policies: {exc}") from None
+    if window is not None and window > count:
+        raise InputError(
+            f"--multiday-optimum {window}: the multi-day optimum plans windows of {window} "
+            f"days and the {args.period} period evaluated has {count} (--days): give "
+            f"--days {window} or more, or a window of at most {count} days"
         )
     return dataset, config, None if args.days is None else range(args.days)
 
@@ -132,20 +159,33 @@ def _evaluate(args: argparse.Namespace) -> None:
 
 def _report(args: argparse.Namespace) -> None:
     from app.reports import PolicyResult, check_report_directory, write_report
-    from policies.catalog import OPTIMUM, evaluate_optimum, evaluate_spec
+    from policies.catalog import (
+        OPTIMUM,
+        evaluate_optimum,
+        evaluate_optimum_windows,
+        evaluate_spec,
+        optimum_window_days,
+    )
     from simulator.files import json_safe
 
     check_report_directory(args.out, args.overwrite)  # before any evaluation
-    dataset, config, days = _eval_setup(args)
-    results = []
-    for spec in args.policies:
-        if spec == OPTIMUM:
-            continue  # the optimum is the report's reference, below
+    # the optimum is the report's reference, below
+    specs = [spec for spec in args.policies if spec.strip() != OPTIMUM]
+    dataset, config, days = _eval_setup(args, specs)
+    window = args.multiday_optimum
+    results, multiday = [], None
+    for spec in specs:
         evaluation, info = evaluate_spec(spec, dataset, config, days)
         results.append(PolicyResult(evaluation, info.source, info.algo, info.reward, info.seed))
+        if window is not None and optimum_window_days(spec) == window:
+            multiday = evaluation  # the bound is among the policies: evaluated once
     with_optimum = not args.no_optimum
     optimum = evaluate_optimum(dataset, config, days) if with_optimum else None
-    summary = write_report(results, args.out, optimum, overwrite=args.overwrite)
+    if window is not None and multiday is None:
+        multiday = evaluate_optimum_windows(dataset, config, days, window)
+    summary = write_report(
+        results, args.out, optimum, overwrite=args.overwrite, multiday_optimum=multiday
+    )
     if args.json:
         print(json.dumps(json_safe(summary), indent=2))
         return
@@ -157,6 +197,12 @@ def _report(args: argparse.Namespace) -> None:
               "record); gap to it: " + ", ".join(
                   f"{name} {p['gap_to_optimum_pct']:+.2f} %"
                   for name, p in summary["policies"].items()))  # fmt: skip
+    if multiday is not None:
+        m = summary["multiday_optimum"]
+        print(f"multi-day optimum {m['policy']}: {m['corrected_energy_kwh']:,.0f} kWh corrected "
+              f"({m['energy_vs_recorded_pct']:+.2f} % vs record); gap to it: " + ", ".join(
+                  f"{name} {p['gap_to_multiday_optimum_pp']:+.2f} pp"
+                  for name, p in summary["policies"].items()))  # fmt: skip
     print(f"report → {Path(args.out) / 'report.html'} (+ report.json, charts/*.png)")
 
 
@@ -164,8 +210,10 @@ def _evaluation_arguments(parser: argparse.ArgumentParser) -> None:
     """The policies, data, period, days and tariff of ``evaluate`` and ``report``."""
     parser.add_argument(
         "--policies", nargs="+", required=True, metavar="SPEC",
-        help="policies: recorded, operator, optimum, mpc (options mpc:flat, mpc:perfect), a "
-        "policy.pt / simil.npz / run directory, or shield:SPEC",
+        help="policies: recorded, operator, optimum (each day's), optimum:Nd (the multi-day "
+        "optimum over windows of N = 1-7 days; needs --days N or more), optimum:multiday "
+        "(= optimum:7d), mpc (options mpc:flat, mpc:perfect), a policy.pt / simil.npz / run "
+        "directory, or shield:SPEC; every spec is checked before any policy runs",
     )  # fmt: skip
     parser.add_argument("--data", required=True, metavar="DIR", help="data-set directory")
     parser.add_argument(
@@ -206,6 +254,12 @@ def register(commands: Commands) -> None:
     _evaluation_arguments(rep)
     rep.add_argument("--out", required=True, metavar="DIR", help="report directory")
     rep.add_argument("--no-optimum", action="store_true", help="leave the optimum out")
+    rep.add_argument(
+        "--multiday-optimum", type=int, metavar="H",
+        help="also the multi-day optimum over windows of H = 1-7 days (optimum:Hd; needs "
+        "--days H or more) as a second bound, the bound of plans that cross midnight (mpc): "
+        "a column 'gap to the multi-day optimum (pp)'; opt-in, it costs minutes on a year",
+    )  # fmt: skip
     rep.add_argument("--overwrite", action="store_true", help="replace an existing report")
     rep.add_argument("--json", action="store_true", help="print the summary as JSON")
     rep.set_defaults(handler=_report)
