@@ -4,11 +4,14 @@
 once: an unknown data set, a period without a complete day, more days than it holds, an
 unknown policy (or one whose file is missing or not a policy), two policies of one name,
 an ``mpc`` whose forecaster is not ready or whose period has no demand history, a price
-series that does not cover the days the report prices (:func:`_check_tariff_covers`);
-and a title with a control character (the page's heading is one line of text).
+series that does not cover the days the report prices (:func:`_check_tariff_covers`),
+a multi-day optimum whose window is longer than the days evaluated; and a title with a
+control character (the page's heading is one line of text).
 :func:`build_report` is what a worker runs:
 :func:`policies.catalog.evaluate_spec` for each policy, the optimum if asked
-(:func:`policies.catalog.evaluate_optimum`), then :func:`app.reports.write_report` into
+(:func:`policies.catalog.evaluate_optimum`) and the multi-day optimum if asked
+(``multiday_optimum``: :func:`policies.catalog.evaluate_optimum_windows`), then
+:func:`app.reports.write_report` into
 ``<data dir>/reports/<id>/`` (``report.json``, ``report.html``, ``charts/``), written
 atomically; the row keeps both files' paths and hashes and the summary.
 """
@@ -42,6 +45,7 @@ from policies.catalog import (
     SHIELD_PREFIX,
     describe_policy,
     evaluate_optimum,
+    evaluate_optimum_windows,
     evaluate_spec,
 )
 from policies.evaluation import RECORDED, EvalConfig
@@ -213,6 +217,15 @@ def submit_report(session: Session, settings: Settings, request: ReportCreate) -
             f"days {request.days}: the {request.period} period of data set {dataset.id!r} "
             f"holds {available} complete days; give at most {available}",
         )
+    evaluated = available if request.days is None else request.days
+    window = request.multiday_optimum
+    if window is not None and window > evaluated:
+        raise FieldError(
+            "multiday_optimum",
+            f"multiday_optimum {window}: the multi-day optimum plans windows of {window} "
+            f"days and the report evaluates {evaluated} days of the {request.period} "
+            f"period: give days {window} or more, or a window of at most {evaluated}",
+        )
     specs = _specs(session, settings, request)
     _check_prerequisites(session, settings, dataset, request.period, specs)
     folder = settings.resolve(dataset.path)
@@ -233,7 +246,7 @@ def submit_report(session: Session, settings: Settings, request: ReportCreate) -
             )
         names[name] = i
     _check_tariff_covers(folder, request, specs)
-    steps = len(request.policies) + (1 if request.optimum else 0)
+    steps = len(request.policies) + (1 if request.optimum else 0) + (1 if window else 0)
     row = Report(
         id=crud.new_id(),
         request=request.model_dump(mode="json"),
@@ -314,9 +327,17 @@ def build_report(
         optimum = evaluate_optimum(dataset, config, days)
         energy = optimum.totals()["energy_kwh"]
         progress(len(prepared.specs) + 1, f"evaluated the optimum: {energy:,.0f} kWh")
+    multiday = None
+    if request.multiday_optimum is not None:
+        multiday = evaluate_optimum_windows(dataset, config, days, request.multiday_optimum)
+        energy = multiday.totals()["corrected_energy_kwh"]
+        done = len(prepared.specs) + (2 if optimum is not None else 1)
+        progress(done, f"evaluated the multi-day optimum {multiday.name}: {energy:,.0f} kWh")
     out = settings.data_dir / REPORTS_DIR / prepared.id
     title = request.title or f"pumpsched comparison report {prepared.id[:8]}"
-    summary = write_report(results, out, optimum, title=title, overwrite=True)
+    summary = write_report(
+        results, out, optimum, title=title, overwrite=True, multiday_optimum=multiday
+    )
     json_file, html_file = out / "report.json", out / "report.html"
     return BuiltReport(
         summary=json_safe(summary),

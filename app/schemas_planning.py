@@ -31,6 +31,7 @@ from pydantic import (
 
 from app.models import Report, Schedule
 from app.schemas import REQUEST_CONFIG, JobState, ProgressOut
+from policies.optimum import MAX_WINDOW_DAYS
 from policies.planning import MAX_DEMAND_M3H, MAX_HISTORY_STEPS, MAX_HORIZON_HOURS
 from simulator.errors import InputError
 from simulator.network import NOP, NetworkConfig, TankConfig
@@ -533,6 +534,14 @@ class ReportCreate(_TariffIn):
         default=None, ge=1, le=3660, description="the first N days of the period (default all)"
     )
     optimum: bool = Field(default=True, description="include the perfect-foresight optimum")
+    multiday_optimum: int | None = Field(
+        default=None,
+        ge=1,
+        le=MAX_WINDOW_DAYS,
+        description="also the multi-day optimum over windows of this many days (optimum:Nd), "
+        "the bound of plans that cross midnight: each policy's gap to it in percentage "
+        "points; at most the days evaluated (default: left out, it costs minutes on a year)",
+    )
     title: str | None = Field(default=None, max_length=200)
 
 
