@@ -42,7 +42,7 @@ import numpy as np
 from policies.decision_policy import DecisionAgent, decision_config_of
 from policies.evaluation import RECORDED, EvalConfig, Evaluation, Policy, evaluate
 from policies.learners import Learner
-from policies.mpc import MPC, dataset_mpc, is_mpc_spec, mpc_options
+from policies.mpc import FORECASTER_FILE, MPC, dataset_mpc, is_mpc_spec, mpc_options
 from policies.operator_policy import OperatorPolicy
 from policies.optimum import MAX_WINDOW_DAYS, check_window_days, optimum_days, optimum_windows
 from policies.pump_model import pump_model
@@ -192,11 +192,15 @@ def describe_policy(spec: str) -> PolicyInfo:
     return load_policy(spec)[1]
 
 
-def check_specs(specs: Sequence[str], days: int) -> list[PolicyInfo]:
+def check_specs(
+    specs: Sequence[str], days: int, folder: str | Path | None = None
+) -> list[PolicyInfo]:
     """Resolve every spec of ``specs`` for a period of ``days`` days before any policy is
     evaluated (:func:`describe_policy`: an unknown name, a missing or unreadable file, a
     bad ``mpc`` or ``optimum`` option) and check that each multi-day optimum's window fits
-    the period (``optimum:Nd`` needs at least N days). Returns the specs' provenance.
+    the period (``optimum:Nd`` needs at least N days) and, given the data set's
+    ``folder``, that an ``mpc`` that forecasts finds the set's forecaster there (as
+    :func:`policies.mpc.dataset_mpc` will look for it). Returns the specs' provenance.
 
     Raises
     ------
@@ -218,6 +222,14 @@ def check_specs(specs: Sequence[str], days: int) -> list[PolicyInfo]:
                 f"days and the period has {days}: evaluate at least {window} days, or give "
                 f"a window of at most {days} (optimum:{days}d)"
             )
+        inner = spec.strip().removeprefix(SHIELD_PREFIX).strip()
+        if folder is not None and is_mpc_spec(inner) and "perfect" not in mpc_options(inner):
+            path = Path(folder) / FORECASTER_FILE
+            if not path.is_file():
+                raise InputError(
+                    f"policy {spec.strip()!r}: no forecaster at {path}; train one with "
+                    f"`pumpsched forecast train {folder}` (or use mpc:perfect)"
+                )
         infos.append(info)
     names = [info.name for info in infos]
     for i, name in enumerate(names):

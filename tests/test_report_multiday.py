@@ -114,6 +114,7 @@ def test_the_summary_takes_the_bound_of_the_same_days_only(generated: Dataset) -
         ("optimum:8d", "policy 'optimum:8d': horizon of 8 days"),
         ("optimum:week", "policy 'optimum:week': the optimum's options are optimum:Nd"),
         ("operator", "policies 'operator' and 'operator' have one name"),
+        ("shield:mpc", "policy 'shield:mpc': no forecaster at"),
     ],
 )
 def test_a_bad_spec_among_good_ones_is_refused_before_any_policy_runs(

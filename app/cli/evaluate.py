@@ -26,7 +26,8 @@ def _eval_setup(
     input checked before any policy runs: ``--days``, the period's complete days, and each
     spec of ``specs`` (default ``--policies``) resolved by the catalog
     (:func:`policies.catalog.check_specs`: an unknown spec, a bad option, an ``optimum:Nd``
-    longer than the days evaluated, two policies of one name), and for ``report`` its
+    longer than the days evaluated, an ``mpc`` without the set's forecaster, two policies
+    of one name), and for ``report`` its
     ``--multiday-optimum``."""
     from policies.catalog import check_specs
     from policies.evaluation import EvalConfig
@@ -56,7 +57,7 @@ def _eval_setup(
         )
     count = available if args.days is None else args.days
     try:
-        check_specs(args.policies if specs is None else specs, count)
+        check_specs(args.policies if specs is None else specs, count, args.data)
     except InputError as exc:
         raise InputError(f"--policies: {exc}") from None
     if window is not None and window > count:
