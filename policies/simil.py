@@ -78,6 +78,7 @@ import pandas as pd
 from numpy.typing import ArrayLike, NDArray
 from sklearn.neighbors import KDTree, KernelDensity  # type: ignore[import-untyped]
 
+from policies.choices import DEFAULT_K_CANDIDATES, SUBSAMPLE_MINUTES
 from simulator.dataset import SPLITS, Dataset, action_indices
 from simulator.env import DayEpisodes, EnvConfig, PumpSchedulingVectorEnv
 from simulator.errors import InputError, known_fields
@@ -115,8 +116,6 @@ ROLLOUTS_FORMAT = "pumpsched-simil-rollouts"
 #: The features of φ(s), names of :attr:`simulator.problem.ProblemConfig.feature_names`.
 PHI_FEATURES: tuple[str, ...] = ("tank_level", "demand", "time_of_day", "month")
 
-#: Candidate k of :func:`select_k` (odd, so that two actions rarely tie).
-DEFAULT_K_CANDIDATES: tuple[int, ...] = (1, 3, 5, 9, 15, 25)
 
 #: A progress callback: ``(done, total)`` in the unit of the call (steps, rows).
 Progress = Callable[[int, int], object]
@@ -170,7 +169,7 @@ class SimilConfig:
     """
 
     k: int = 5
-    subsample_minutes: int = 10
+    subsample_minutes: int = SUBSAMPLE_MINUTES
     leaf_size: int = 20
     kde_max_points: int = 5_000
     kde_rtol: float = 1e-3
@@ -287,7 +286,7 @@ class Demonstrations:
         frame: pd.DataFrame,
         actions: Sequence[str],
         split: str | None = "train",
-        subsample_minutes: int = 10,
+        subsample_minutes: int = SUBSAMPLE_MINUTES,
     ) -> Demonstrations:
         """The rows of ``split`` of a data-set frame whose minute of the day is a multiple of
         ``subsample_minutes`` (00:00, 00:10, … for 10)."""
@@ -311,7 +310,7 @@ class Demonstrations:
         cls,
         dataset: Dataset,
         split: str | None = "train",
-        subsample_minutes: int = 10,
+        subsample_minutes: int = SUBSAMPLE_MINUTES,
         problem: ProblemConfig | None = None,
     ) -> Demonstrations:
         """:meth:`from_frame` of a data set, with the actions of ``problem``."""

@@ -72,6 +72,14 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from policies.choices import (
+    BEHAVIOUR_STEPS,
+    DEFAULT_K_CANDIDATES,
+    FBC_QUANTILE,
+    K_DAYS,
+    RHO,
+    SUBSAMPLE_MINUTES,
+)
 from policies.collection import (
     SETS,
     CollectionConfig,
@@ -95,7 +103,6 @@ from policies.learners.imitation import (
 )
 from policies.replay import REPLAYS, make_replay, replay_options
 from policies.simil import (
-    DEFAULT_K_CANDIDATES,
     SIMIL_VERSION,
     Demonstrations,
     SimilConfig,
@@ -278,13 +285,13 @@ class TrainConfig:
     log_every: int = 1_000
     eval_every: int = 0
     eval_days: int = 7
-    rho: float = 1.0
+    rho: float = RHO
     k: int | None = None
     k_candidates: tuple[int, ...] = DEFAULT_K_CANDIDATES
-    k_days: int = 28
-    subsample: int = 10
-    fbc_quantile: float = 10.0
-    behaviour_steps: int = 0
+    k_days: int = K_DAYS
+    subsample: int = SUBSAMPLE_MINUTES
+    fbc_quantile: float = FBC_QUANTILE
+    behaviour_steps: int = BEHAVIOUR_STEPS
     decision_minutes: int | None = None
     n_step: int | None = None
     sets: tuple[str, ...] = ()

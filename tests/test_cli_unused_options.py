@@ -112,10 +112,13 @@ def test_a_flag_not_given_leaves_trainconfigs_default(tmp_path, monkeypatch):
 
 
 def test_the_help_shows_trainconfigs_defaults():
-    """Read from policies/training.py's source (``--help`` imports no torch:
-    tests/test_cli_imports.py), they are the dataclass's own."""
+    """Taken from policies.choices (``--help`` imports no torch: tests/test_cli_imports.py),
+    they are the dataclass's own."""
     defaults = {f.name: f.default for f in fields(TrainConfig) if f.default is not MISSING}
-    assert config_defaults() == defaults
+    shown = config_defaults()
+    assert set(shown) == {"rho", "k", "k_candidates", "k_days", "subsample", "fbc_quantile",
+                          "behaviour_steps"}  # fmt: skip
+    assert shown == {name: defaults[name] for name in shown}
     help_text = io.StringIO()
     with contextlib.redirect_stdout(help_text), pytest.raises(SystemExit):
         build_parser().parse_args(["train", "--help"])

@@ -1,7 +1,7 @@
 """``pumpsched train``: an offline learner on a data set's transitions (a resumable job).
 
 The options are :class:`policies.training.TrainConfig`'s: a flag not given leaves its
-default (``--help`` shows it, read from TrainConfig), and a flag the run would not use is
+default (``--help`` shows it, from :mod:`policies.choices`), and a flag the run would not use is
 refused before any work, by the rule the service applies to a run's ``options``
 (:func:`train_config`, :func:`policies.training.unused_option`).
 """
@@ -9,17 +9,14 @@ refused before any work, by the rule the service applies to a run's ``options``
 from __future__ import annotations
 
 import argparse
-import ast
-import importlib.util
 import json
 import logging
 import sys
 from collections.abc import Callable
-from functools import cache
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from app.cli.common import Commands
+from policies.choices import TRAIN_OPTION_DEFAULTS
 from simulator.errors import InputError
 
 if TYPE_CHECKING:
@@ -70,53 +67,11 @@ def _sets(text: str) -> tuple[str, ...]:
     return tuple(s.strip() for s in text.split(",") if s.strip())
 
 
-def _module_tree(module: str) -> ast.Module:
-    spec = importlib.util.find_spec(module)
-    if spec is None or spec.origin is None:
-        raise LookupError(f"{module}: no source found")
-    return ast.parse(Path(spec.origin).read_text(encoding="utf-8"))
-
-
-def _constant(module: str, name: str) -> object:
-    """The value of the module-level constant ``name`` of ``module``'s source (followed
-    through a ``from … import name``)."""
-    for node in _module_tree(module).body:
-        if isinstance(node, ast.AnnAssign | ast.Assign) and node.value is not None:
-            targets = [node.target] if isinstance(node, ast.AnnAssign) else node.targets
-            if any(isinstance(t, ast.Name) and t.id == name for t in targets):
-                return ast.literal_eval(node.value)
-        if isinstance(node, ast.ImportFrom) and node.module is not None:
-            for alias in node.names:
-                if (alias.asname or alias.name) == name:
-                    return _constant(node.module, alias.name)
-    raise LookupError(f"{module}.{name}: no such constant")
-
-
-@cache
 def config_defaults() -> dict[str, object]:
-    """The field defaults of :class:`policies.training.TrainConfig`, read from the
-    source of :mod:`policies.training` instead of imported: importing it loads torch, and
-    ``--help`` loads nothing heavy (``tests/test_cli_imports.py``). A default naming a
-    constant (``DEFAULT_K_CANDIDATES``) is looked up where the module has it from.
-    ``tests/test_cli_unused_options.py`` checks these against ``dataclasses.fields``."""
-    module = "policies.training"
-    for node in _module_tree(module).body:
-        if isinstance(node, ast.ClassDef) and node.name == "TrainConfig":
-            defaults: dict[str, object] = {}
-            for item in node.body:
-                if (
-                    isinstance(item, ast.AnnAssign)
-                    and isinstance(item.target, ast.Name)
-                    and item.value is not None
-                ):
-                    value = item.value
-                    defaults[item.target.id] = (
-                        _constant(module, value.id)
-                        if isinstance(value, ast.Name)
-                        else ast.literal_eval(value)
-                    )
-            return defaults
-    raise LookupError(f"{module}.TrainConfig: not found")
+    """TrainConfig's defaults of the options whose help shows them
+    (:data:`policies.choices.TRAIN_OPTION_DEFAULTS`: a module that imports nothing, so
+    that ``--help`` loads no torch, ``tests/test_cli_imports.py``)."""
+    return dict(TRAIN_OPTION_DEFAULTS)
 
 
 def _shown(name: str, value: object) -> str:
