@@ -56,7 +56,7 @@ from app.settings import Settings
 from policies.collection import SETS, CollectionConfig, eta_path, objective_config
 from policies.learners import LEARNERS
 from policies.simil import Demonstrations, validation_days
-from policies.training import SIMIL_REM, TrainConfig, _learner_overrides, unused_option
+from policies.training import SIMIL_REM, TrainConfig, learner_overrides, unused_option
 from simulator.dataset import DATA_FILE, MANIFEST_FILE
 from simulator.decisions import DecisionConfig
 from simulator.env import complete_day_starts
@@ -190,7 +190,7 @@ def _check_ranges(dataset: DataSet, config: TrainConfig, given: set[str]) -> Non
 
 def _check_learner(config: TrainConfig) -> None:
     """The learner's configuration with the overrides the worker gives it
-    (``policies.training._learner_overrides``: the run's learning rate, batch, τ …, and the
+    (``policies.training.learner_overrides``: the run's learning rate, batch, τ …, and the
     objective problem's own), built as :func:`policies.learners.make_learner` builds it,
     so that its checks (a learning rate > 0 …) run now instead of in the worker. The
     worker gives ``simil-rem``, ``fbc`` and ``topr`` on the paper's rewards none of these
@@ -198,7 +198,7 @@ def _check_learner(config: TrainConfig) -> None:
     before."""
     algo = "rem" if config.algo == SIMIL_REM else config.algo
     try:
-        replace(LEARNERS[algo].config_class(), **_learner_overrides(config))
+        replace(LEARNERS[algo].config_class(), **learner_overrides(config))
     except InputError as exc:
         found = _LEARNER_FIELD.match(str(exc))
         name = found.group(1) if found else ""

@@ -138,6 +138,7 @@ __all__ = [
     "TRAIN_ALGORITHMS",
     "TrainConfig",
     "TrainResult",
+    "learner_overrides",
     "on_policy_value_check",
     "selection_score",
     "train",
@@ -460,7 +461,7 @@ OPTION_USERS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
     "subsample": ((SIMIL_REM,), ()),
     "fbc_quantile": (("fbc",), ()),  # _setup_fbc (fbc and topr learn the paper's only)
     "behaviour_steps": (("topr",), ()),  # _setup_topr's BC fit of μ
-    # _learner_overrides: _setup gives them to the paper's learners but not to simil-rem's
+    # learner_overrides: _setup gives them to the paper's learners but not to simil-rem's
     # REM, fbc or topr (make_learner with their defaults); BC uses neither the target
     # network nor the TD loss, and BCQ's TD loss is squared on the paper's rewards
     "learning_rate": ((*_VALUE_LEARNERS, "bc"), DECISION_ALGORITHMS),
@@ -806,7 +807,7 @@ def _decision_transitions(dataset: Dataset, config: TrainConfig, hooks: _Hooks) 
     return transitions
 
 
-def _learner_overrides(config: TrainConfig) -> dict[str, Any]:
+def learner_overrides(config: TrainConfig) -> dict[str, Any]:
     """The learner fields the run sets (its own, or the objective defaults)."""
     overrides = {name: config.setting(name) for name in _LEARNER_FIELDS}
     if config.objective:
@@ -861,7 +862,7 @@ def _setup_decision(config: TrainConfig, dataset: Dataset, transitions: Transiti
         "encoder": config.setting("encoder") or "lstm",
     }
     algo = "rem" if config.algo == SIMIL_REM else config.algo
-    learner = make_learner(algo, seed=config.seed, network=network, **_learner_overrides(config))
+    learner = make_learner(algo, seed=config.seed, network=network, **learner_overrides(config))
     meta = {
         "decision": decision.to_dict(),
         "objective": transitions.reward_config.to_dict(),
@@ -972,7 +973,7 @@ def _setup(
         return _setup_topr(config, transitions, out, resume, hooks)
     network = {"encoder": config.encoder} if config.encoder else None
     learner = make_learner(
-        config.algo, seed=config.seed, network=network, **_learner_overrides(config)
+        config.algo, seed=config.seed, network=network, **learner_overrides(config)
     )
     return _Setup(transitions, learner)
 

@@ -351,10 +351,10 @@ def test_bad_objective_runs_are_refused(changes, message):
 
 
 def test_the_huber_width_reaches_the_learner_and_caps_the_gradient():
-    from policies.training import _learner_overrides
+    from policies.training import learner_overrides
 
     config = TrainConfig(algo="rem", reward="energy", steps=10, huber_delta=20.0)
-    overrides = _learner_overrides(config)
+    overrides = learner_overrides(config)
     assert overrides["huber_delta"] == 20.0
     learner = make_learner("rem", network=NETWORK, **overrides)
     assert learner.config.huber_delta == 20.0
@@ -367,20 +367,20 @@ def test_the_huber_width_reaches_the_learner_and_caps_the_gradient():
     # within δ the loss is ½e²: an error of 5 pulls with 5
     assert learner.td_loss(torch.tensor([0.0]), torch.tensor([5.0])).item() == pytest.approx(12.5)
     # unset: the learner's own default (1)
-    default = _learner_overrides(TrainConfig(algo="rem", reward="energy", steps=10))
+    default = learner_overrides(TrainConfig(algo="rem", reward="energy", steps=10))
     assert "huber_delta" not in default and "cql_alpha" not in default
 
 
 def test_the_conservative_weight_reaches_the_learner():
-    from policies.training import _learner_overrides
+    from policies.training import learner_overrides
 
-    overrides = _learner_overrides(
+    overrides = learner_overrides(
         TrainConfig(algo="rem", reward="energy", steps=10, cql_alpha=0.5)
     )
     assert overrides["cql_alpha"] == 0.5
     assert make_learner("rem", network=NETWORK, **overrides).config.cql_alpha == 0.5
     # --algo cql without the option: CQL's own α of 1
-    cql = _learner_overrides(TrainConfig(algo="cql", reward="energy", steps=10))
+    cql = learner_overrides(TrainConfig(algo="cql", reward="energy", steps=10))
     assert make_learner("cql", network=NETWORK, **cql).config.cql_alpha == 1.0
 
 
