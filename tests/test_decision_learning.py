@@ -374,9 +374,7 @@ def test_the_huber_width_reaches_the_learner_and_caps_the_gradient():
 def test_the_conservative_weight_reaches_the_learner():
     from policies.training import learner_overrides
 
-    overrides = learner_overrides(
-        TrainConfig(algo="rem", reward="energy", steps=10, cql_alpha=0.5)
-    )
+    overrides = learner_overrides(TrainConfig(algo="rem", reward="energy", steps=10, cql_alpha=0.5))
     assert overrides["cql_alpha"] == 0.5
     assert make_learner("rem", network=NETWORK, **overrides).config.cql_alpha == 0.5
     # --algo cql without the option: CQL's own α of 1
