@@ -322,6 +322,11 @@ class TrainConfig:
                 raise InputError(f"--{name.replace('_', '-')} {getattr(self, name)}: give >= 1")
         if self.eval_every < 0 or self.eval_days < 0 or self.seed < 0:
             raise InputError("--eval-every, --eval-days and --seed must be >= 0")
+        if self.eval_every > 0 and self.eval_days == 0:
+            raise InputError(
+                f"--eval-every {self.eval_every}: --eval-days 0 evaluates no day; give "
+                "--eval-days D, or leave --eval-every out"
+            )
         self._check_options()
 
     @property

@@ -128,6 +128,14 @@ def run(dataset_id: str, algo: str = "rem", reward: str = "pi1", **options: obje
             "options": options}  # fmt: skip
 
 
+def test_periodic_evaluation_needs_evaluation_days(api: Api, dataset_id: str) -> None:
+    body = {**run(dataset_id), "eval_every": 1, "eval_days": 0}
+    # TrainConfig's own message, which names the command-line flags (the loc the field)
+    refused(api, RUNS, body, "eval_every", "--eval-every 1: --eval-days 0 evaluates no day; "
+            "give --eval-days D, or leave --eval-every out")  # fmt: skip
+    accepted(api, RUNS, {**run(dataset_id), "eval_every": 1, "eval_days": 1})
+
+
 # --------------------------------------------------------------------------- SIMIL
 def test_simil_k_is_at_most_the_demonstrations(api: Api, dataset_id: str) -> None:
     # one demonstration a day (subsample 1440) of 21 training days: the worker failed
