@@ -50,6 +50,11 @@ class StrictParser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
 
 
+def names(spec: str) -> tuple[str, ...]:
+    """The names of a comma-separated list (``operators,perturbed``), blanks dropped."""
+    return tuple(name.strip() for name in spec.split(",") if name.strip())
+
+
 def output_path(text: str) -> Path:
     """``--out FILE``: refused when it names a directory."""
     path = Path(text)

@@ -8,7 +8,7 @@ import sys
 import time
 from typing import TYPE_CHECKING, Any
 
-from app.cli.common import NETWORK_HELP, Commands, plant_layout, plant_start, tariff
+from app.cli.common import NETWORK_HELP, Commands, names, plant_layout, plant_start, tariff
 from simulator.choices import (
     GENERATE_INITIAL_LEVEL_M,
     GENERATE_START,
@@ -121,11 +121,6 @@ def _data_import(args: argparse.Namespace) -> None:
         print(line)
 
 
-def _names(spec: str) -> tuple[str, ...]:
-    """The names of a comma-separated list (``operators,perturbed``), blanks dropped."""
-    return tuple(name.strip() for name in spec.split(",") if name.strip())
-
-
 def _levels(spec: str, option: str) -> tuple[float, float]:
     """``LOW,HIGH`` (m) of ``option``; an error names anything else."""
     parts = spec.split(",")
@@ -172,7 +167,7 @@ def _objective_transitions(args: argparse.Namespace, dataset: Dataset, plant: Pl
     if args.fill_levels is not None:
         fill["fill_levels_m"] = _levels(args.fill_levels, "--fill-levels")
     collection = CollectionConfig(
-        sets=_names(args.sets),
+        sets=names(args.sets),
         copies=args.copies, epsilon=args.epsilon, seed=args.seed, policy=args.policy, **fill,
     )  # fmt: skip
     band: dict[str, Any] = _band(args.band, plant)  # the margins, typed for the overrides
@@ -182,7 +177,7 @@ def _objective_transitions(args: argparse.Namespace, dataset: Dataset, plant: Pl
     if args.observation_version >= 3:  # it observes the band the reward penalises
         decision = replace(decision, version=args.observation_version, band_m=objective.band_m)
         if args.band_sides is not None:
-            decision = replace(decision, band_sides=_names(args.band_sides))
+            decision = replace(decision, band_sides=names(args.band_sides))
     t0 = time.perf_counter()
     bars: dict[str, tqdm[Any]] = {}
 
@@ -290,7 +285,7 @@ def _data_export(args: argparse.Namespace) -> None:
         )
     sets = None
     if args.sets is not None:
-        sets = _names(args.sets)
+        sets = names(args.sets)
         if not sets:
             raise InputError(f"--sets {args.sets!r}: give set names, e.g. operators,perturbed")
     bars: list[tqdm[Any]] = []  # made at the first episodes written, after every check

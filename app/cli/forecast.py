@@ -7,7 +7,7 @@ import json
 import time
 from pathlib import Path
 
-from app.cli.common import Commands
+from app.cli.common import Commands, names
 from simulator.choices import SPLITS
 from simulator.errors import InputError
 
@@ -24,7 +24,7 @@ def _forecast_train(args: argparse.Namespace) -> None:
     out = Path(args.out) if args.out else Path(args.data) / FORECASTER_FILE
     if out.exists() and not args.overwrite:
         raise InputError(f"{out} exists: give --overwrite to replace it")
-    splits = [part.strip() for part in args.splits.split(",") if part.strip()]
+    splits = list(names(args.splits))
     t0 = time.perf_counter()
     forecaster = DemandForecaster.fit_dataset(dataset, splits, ForecastConfig(seed=args.seed))
     forecaster.save(out)

@@ -18,7 +18,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable
 
-from app.cli.common import Commands
+from app.cli.common import Commands, names
 from app.experiments import add_experiment_commands
 from simulator.errors import InputError
 
@@ -47,7 +47,7 @@ def check_objective_settings(args: argparse.Namespace) -> None:
     given = {
         name: value for name in OPTION_USERS if (value := getattr(args, name, None)) is not None
     }
-    algos = [a.strip() for a in args.algos.split(",") if a.strip()]
+    algos = list(names(args.algos))
     try:  # one seed and one update: the settings, not the run's length, decide
         runs = objective_runs(algos, 1, 1, args.reward, **given)
     except InputError:

@@ -15,7 +15,7 @@ import sys
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
-from app.cli.common import Commands
+from app.cli.common import Commands, names
 from policies.choices import TRAIN_OPTION_DEFAULTS
 from simulator.errors import InputError
 
@@ -63,10 +63,6 @@ def _k_candidates(text: str) -> tuple[int, ...]:
         ) from None
 
 
-def _sets(text: str) -> tuple[str, ...]:
-    return tuple(s.strip() for s in text.split(",") if s.strip())
-
-
 def config_defaults() -> dict[str, object]:
     """TrainConfig's defaults of the options whose help shows them
     (:data:`policies.choices.TRAIN_OPTION_DEFAULTS`: a module that imports nothing, so
@@ -104,7 +100,7 @@ def train_config(args: argparse.Namespace) -> TrainConfig:
     from policies.training import TrainConfig, unused_option
 
     parse: dict[str, Callable[[str], Any]] = {
-        "k": _k_option, "k_candidates": _k_candidates, "sets": _sets,
+        "k": _k_option, "k_candidates": _k_candidates, "sets": names,
     }  # fmt: skip
     given: dict[str, Any] = {
         name: parse[name](value) if name in parse else value
